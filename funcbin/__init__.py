@@ -1,0 +1,3 @@
+"""funcbin: function-aware bin picking toolkit (see README.md)."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,5 @@
+import sys
+
+from funcbin.cli import main
+
+sys.exit(main())

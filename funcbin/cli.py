@@ -1,0 +1,61 @@
+"""The ``funcbin`` console script: one subcommand per stage.
+
+Each stage's ``<package>/cli.py`` exposes ``register(subparsers)``; those modules
+import nothing heavy at top level so ``funcbin --help`` answers at once. Heavy work
+is imported inside the handler a subcommand sets as ``func``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from funcbin import __version__
+from funcbin.errors import UserError
+
+# stage modules that add subcommands, in the order --help lists them
+STAGES = ("labels.cli", "datagen.cli", "train.cli", "infer.cli", "estimator.cli", "assembly.cli")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="funcbin",
+        description="Function-aware bin picking: parts -> datasets -> Mask R-CNN -> grasp/action points -> trials.",
+    )
+    parser.add_argument("--version", action="version", version=f"funcbin {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in STAGES:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name != name:
+                raise
+            continue
+        mod.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except UserError as e:
+        print(f"funcbin {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

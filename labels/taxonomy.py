@@ -1,0 +1,114 @@
+"""The function taxonomy: the one table every stage imports (paper 4.1.1, Fig. 3).
+
+A *function* is the role of a region of a part: ``grasping`` (where to hold, blue),
+``action`` (what goes onto the other part, red) and ``action_assist`` (what makes a
+hole, yellow). A part family may refine functions by a *region class* (a connecting
+rod's ``big_end`` and ``small_end``), so Mask R-CNN can tell them apart (Fig. 8).
+
+COCO category ids and ``num_classes`` are derived here and nowhere else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Function:
+    """One function: ``id`` is the per-vertex label value (0 means unlabelled)."""
+
+    id: int
+    name: str
+    color: tuple[int, int, int]  # RGB 0..255, the paper's Fig. 3 colour code
+
+
+FUNCTIONS: tuple[Function, ...] = (
+    Function(1, "grasping", (0, 0, 255)),
+    Function(2, "action", (255, 0, 0)),
+    Function(3, "action_assist", (255, 255, 0)),
+)
+UNLABELLED = 0
+BY_NAME: dict[str, Function] = {f.name: f for f in FUNCTIONS}
+BY_ID: dict[int, Function] = {f.id: f for f in FUNCTIONS}
+
+
+@dataclass(frozen=True)
+class Family:
+    """A part family: the functions its parts have and the region classes refining them.
+
+    ``refined`` maps a function name to the region classes that split it; a function
+    not named keeps one category.
+    """
+
+    name: str
+    functions: tuple[str, ...]
+    refined: tuple[tuple[str, tuple[str, ...]], ...] = ()
+
+    def classes_of(self, function: str) -> tuple[str, ...]:
+        return dict(self.refined).get(function, ())
+
+
+FAMILIES: dict[str, Family] = {
+    "connecting_rod": Family(
+        "connecting_rod",
+        functions=("grasping", "action", "action_assist"),
+        refined=(("action", ("big_end", "small_end")), ("action_assist", ("big_end", "small_end"))),
+    ),
+    "bolt": Family("bolt", functions=("grasping", "action")),
+}
+
+
+def function_id(name: str) -> int:
+    """Per-vertex label value of function ``name``; KeyError names the valid ones."""
+    try:
+        return BY_NAME[name].id
+    except KeyError:
+        raise KeyError(f"unknown function {name!r}; known: {', '.join(BY_NAME)}") from None
+
+
+def category_name(function: str, region_class: str | None) -> str:
+    return function if not region_class else f"{function}_{region_class}"
+
+
+def categories(family: str) -> list[dict]:
+    """COCO function categories of a part family, ids from 1 in taxonomy order.
+
+    Each dict: ``id``, ``name``, ``supercategory`` (the function), ``function``,
+    ``region_class`` (None where unrefined) and ``color`` (RGB list).
+    """
+    fam = FAMILIES[family]
+    out: list[dict] = []
+    for f in FUNCTIONS:
+        if f.name not in fam.functions:
+            continue
+        for cls in fam.classes_of(f.name) or (None,):
+            out.append(
+                {
+                    "id": len(out) + 1,
+                    "name": category_name(f.name, cls),
+                    "supercategory": f.name,
+                    "function": f.name,
+                    "region_class": cls,
+                    "color": list(f.color),
+                }
+            )
+    return out
+
+
+def category_id(family: str, function: str, region_class: str | None) -> int:
+    """The COCO category id of (function, region class) within ``family``."""
+    name = category_name(function, region_class if FAMILIES[family].classes_of(function) else None)
+    for c in categories(family):
+        if c["name"] == name:
+            return c["id"]
+    raise KeyError(f"family {family!r} has no category {name!r}")
+
+
+def object_categories(families: list[str]) -> list[dict]:
+    """COCO categories of the whole-part (object recognition) annotations: one per family."""
+    return [{"id": i + 1, "name": f, "supercategory": "part"} for i, f in enumerate(families)]
+
+
+def num_classes(family: str) -> int:
+    """Mask R-CNN ``num_classes`` for a family: its categories plus background."""
+    return len(categories(family)) + 1

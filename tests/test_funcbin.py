@@ -1,0 +1,96 @@
+"""Shared modules: depth encoding (eq. 1), atomic writes, config loading, the CLI."""
+
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from funcbin import config, depth, io
+from funcbin.errors import UserError
+
+
+def test_eq1_round_trip_within_one_step_and_zero_means_no_point():
+    d = np.array([[0.0, 0.5, 0.75, 1.0]])
+    v = depth.encode_u8(d, 0.5, 1.0)
+    assert v[0, 0] == 0 and v[0, 1] >= 1
+    back = depth.decode_u8(v, 0.5, 1.0)
+    assert back[0, 0] == 0
+    assert np.all(np.abs(back[0, 1:] - d[0, 1:]) <= 0.5 / 255 + 1e-9)
+
+
+def test_backproject_then_project_returns_pixel_centres():
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    d = np.full((480, 640), 0.8)
+    pts = depth.backproject(d, K)
+    uv = depth.project(pts.reshape(-1, 3), K).reshape(480, 640, 2)
+    assert np.allclose(uv[10, 20], [20.5, 10.5])
+    # the optical axis passes between the four centre pixels
+    assert np.allclose(pts[239:241, 319:321, :2].mean(axis=(0, 1)), 0.0)
+
+
+def test_mm_round_trip():
+    d = np.array([0.0, np.nan, 0.1234, 1.0])
+    assert depth.m_to_mm(d).tolist() == [0, 0, 123, 1000]
+
+
+def test_atomic_write_leaves_nothing_on_error(tmp_path):
+    target = tmp_path / "out.json"
+
+    def boom(p):
+        p.write_text("half")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        io.atomic_write(target, boom)
+    assert list(tmp_path.iterdir()) == []
+    io.write_json(target, {"b": 1, "a": [1.5]})
+    assert target.read_text() == '{\n "a": [\n  1.5\n ],\n "b": 1\n}\n'
+
+
+@dataclass
+class _Inner:
+    n: int = 1
+
+    def __post_init__(self):
+        if self.n < 0:
+            raise ValueError("inner.n: must be >= 0")
+
+
+@dataclass
+class _Cfg:
+    name: str = "x"
+    size: float = 1.0
+    inner: _Inner = field(default_factory=_Inner)
+
+
+def test_config_unknown_key_names_key_and_file(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("name: a\ninner:\n  m: 3\n")
+    with pytest.raises(UserError, match=r"c.yaml: unknown key inner.m"):
+        config.from_dict(_Cfg, config.load_yaml(p), source=str(p))
+
+
+def test_config_range_error_and_types(tmp_path):
+    with pytest.raises(UserError, match="inner.n: must be >= 0"):
+        config.from_dict(_Cfg, {"inner": {"n": -1}}, source="c.yaml")
+    with pytest.raises(UserError, match="size: expected a number"):
+        config.from_dict(_Cfg, {"size": "big"}, source="c.yaml")
+    cfg = config.from_dict(_Cfg, {"size": 2, "inner": {"n": 4}}, source="c.yaml")
+    assert cfg.size == 2.0 and cfg.inner.n == 4
+
+
+def test_help_is_fast_and_imports_nothing_heavy():
+    code = (
+        "import sys, time; t = time.time()\n"
+        "from funcbin.cli import build_parser; build_parser().format_help()\n"
+        "heavy = [m for m in ('torch', 'pybullet', 'trimesh', 'cv2') if m in sys.modules]\n"
+        "print(heavy, time.time() - t)\n"
+    )
+    t = time.time()
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    heavy, _ = out.stdout.rsplit(" ", 1)
+    assert heavy == "[]"
+    assert time.time() - t < 3.0
