@@ -1,0 +1,130 @@
+"""Reading depth images and a funcbin dataset's COCO files (CONTRACTS.md "Dataset on disk")."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from funcbin.errors import UserError
+
+
+def read_depth(path: str | Path) -> np.ndarray:
+    """A depth image -> (H, W) float32 metres, 0 = no measurement.
+
+    ``.png``: uint16 millimetres (the dataset's ``fNN.depth.png``); ``.npy``: float
+    metres or integer millimetres.
+    """
+    import cv2
+
+    from funcbin.depth import mm_to_m
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: no such depth image")
+    if path.suffix.lower() == ".npy":
+        try:
+            arr = np.load(path, allow_pickle=False)
+        except (ValueError, OSError) as e:
+            raise UserError(f"{path}: not a readable .npy array ({e})") from None
+        if arr.ndim != 2:
+            raise UserError(f"{path}: expected an (H, W) depth array, got shape {arr.shape}")
+        if np.issubdtype(arr.dtype, np.integer):
+            return mm_to_m(arr)
+        if np.issubdtype(arr.dtype, np.floating):
+            return np.nan_to_num(arr.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        raise UserError(f"{path}: dtype {arr.dtype} is neither float metres nor integer millimetres")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise UserError(f"{path}: not a readable image; give a uint16 depth PNG in millimetres or an .npy")
+    if img.ndim != 2 or img.dtype != np.uint16:
+        raise UserError(
+            f"{path}: expected a single-channel uint16 depth PNG in millimetres, got "
+            f"{img.dtype} with shape {img.shape}"
+        )
+    return mm_to_m(img)
+
+
+def find_dataset_root(path: str | Path) -> Path | None:
+    """The dataset folder (holding dataset.json) that ``path`` lies in, or None."""
+    p = Path(path).resolve()
+    for parent in p.parents:
+        if (parent / "dataset.json").is_file():
+            return parent
+    return None
+
+
+def split_file(dataset: str | Path, split: str) -> Path:
+    path = Path(dataset) / "annotations" / f"functions_{split}.json"
+    if not Path(dataset).is_dir():
+        raise UserError(f"{dataset}: no such dataset folder")
+    if not path.is_file():
+        have = sorted(p.stem.removeprefix("functions_") for p in (Path(dataset) / "annotations").glob("functions_*.json"))
+        raise UserError(f"{path}: no annotations for split {split!r}; this dataset has: {', '.join(have) or 'none'}")
+    return path
+
+
+def load_coco(path: str | Path) -> dict:
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise UserError(f"{path}: not readable COCO JSON ({e})") from None
+    for key in ("images", "annotations", "categories"):
+        if key not in data:
+            raise UserError(f"{path}: COCO file without {key!r}")
+    return data
+
+
+def dataset_images(root: str | Path) -> dict[str, dict]:
+    """``file_name`` -> COCO image record over every split's functions_*.json of a dataset."""
+    out: dict[str, dict] = {}
+    for path in sorted((Path(root) / "annotations").glob("functions_*.json")):
+        for img in load_coco(path)["images"]:
+            out[img["file_name"]] = img
+    return out
+
+
+def sample_depths(dataset: str | Path, n: int) -> list[np.ndarray]:
+    """Up to ``n`` depth images of a dataset, test split first, then val, then train."""
+    root = Path(dataset)
+    if not (root / "dataset.json").is_file():
+        raise UserError(f"{root}: not a funcbin dataset (no dataset.json)")
+    out: list[np.ndarray] = []
+    for split in ("test", "val", "train"):
+        path = root / "annotations" / f"functions_{split}.json"
+        if not path.is_file():
+            continue
+        for img in load_coco(path)["images"]:
+            if len(out) >= n:
+                return out
+            out.append(read_depth(root / img["file_name"]))
+    if not out:
+        raise UserError(f"{root}: has no images in annotations/functions_*.json for parity samples")
+    return out
+
+
+def synthetic_depths(n: int, height: int, width: int, p_min_m: float, p_max_m: float) -> list[np.ndarray]:
+    """``n`` made-up bin views (H, W) float32 metres: a floor with raised bars and rings.
+
+    Deterministic (``default_rng([0, i])``); used for the export parity check when no
+    dataset is given.
+    """
+    import cv2
+
+    out = []
+    for i in range(n):
+        rng = np.random.default_rng([0, i])
+        floor = p_min_m + 0.8 * (p_max_m - p_min_m)
+        d = np.full((height, width), floor, np.float32)
+        for _ in range(4):
+            cx, cy = rng.uniform(0.15, 0.85) * width, rng.uniform(0.15, 0.85) * height
+            top = floor - rng.uniform(0.1, 0.5) * (p_max_m - p_min_m)
+            half = rng.uniform(0.05, 0.2) * min(height, width)
+            ang = rng.uniform(0, 180)
+            box = cv2.boxPoints(((cx, cy), (2 * half, half / 2), ang)).astype(np.int32)
+            cv2.fillConvexPoly(d, box, float(top))
+            cv2.circle(d, (int(cx), int(cy)), int(half / 2), float(top), thickness=max(2, int(half / 6)))
+        d[rng.random(d.shape) < 0.01] = 0.0  # missing measurements
+        out.append(d)
+    return out

@@ -1,0 +1,99 @@
+"""``infer.load(path)``: one predictor for a TorchScript bundle or a training checkpoint."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from funcbin.errors import UserError
+from infer.files import kind_of, load_torchscript, quiet_torchscript, read_checkpoint
+
+log = logging.getLogger(__name__)
+
+
+class Predictor:
+    """Function masks from raw depth.
+
+    ``predictor(depth)`` with one (H, W) array -- float metres or uint16 millimetres,
+    numpy or torch -- returns a dict of numpy arrays ``boxes`` (N, 4) float32 x0 y0 x1 y1
+    px, ``labels`` (N,) int64 category ids (``categories``), ``scores`` (N,) float32 and
+    ``masks`` (N, H, W) float32 in [0, 1], best score first. A list of images returns a
+    list of dicts, run ``batch_size`` images at a time.
+
+    Attributes: ``kind`` ("torchscript" | "checkpoint"), ``device``, ``meta`` (model.json's
+    self-description), ``family``, ``categories``, ``p_min_m``, ``p_max_m``.
+    """
+
+    def __init__(self, module, meta: dict, kind: str, device: str, path: Path, batch_size: int = 4):
+        self.module = module
+        self.meta = meta
+        self.kind = kind
+        self.device = device
+        self.path = path
+        self.batch_size = batch_size
+        self.family: str = meta["family"]
+        self.categories: list[dict] = meta["categories"]
+        self.p_min_m: float = meta["input"]["p_min_m"]
+        self.p_max_m: float = meta["input"]["p_max_m"]
+
+    def category(self, label: int) -> dict:
+        for c in self.categories:
+            if c["id"] == int(label):
+                return c
+        raise KeyError(f"label {label} is not a category of {self.family}")
+
+    def _tensor(self, depth):
+        import torch
+
+        t = depth if isinstance(depth, torch.Tensor) else torch.from_numpy(np.ascontiguousarray(depth))
+        if t.dim() != 2:
+            raise UserError(f"depth image: expected one (H, W) array, got shape {tuple(t.shape)}")
+        if not (t.is_floating_point() or t.dtype in (torch.uint16, torch.int16, torch.int32, torch.int64, torch.uint8)):
+            raise UserError(f"depth image: dtype {t.dtype} is neither float metres nor integer millimetres")
+        return t.to(self.device)
+
+    def __call__(self, depth, score_threshold: float = 0.0):
+        import torch
+
+        single = not isinstance(depth, list | tuple)
+        images = [depth] if single else list(depth)
+        out: list[dict] = []
+        with torch.inference_mode(), quiet_torchscript():
+            for i in range(0, len(images), self.batch_size):
+                batch = [self._tensor(d) for d in images[i : i + self.batch_size]]
+                for det in self.module.predict_batch(batch):
+                    keep = det["scores"] >= score_threshold
+                    out.append(
+                        {
+                            "boxes": det["boxes"][keep].float().cpu().numpy(),
+                            "labels": det["labels"][keep].cpu().numpy().astype(np.int64),
+                            "scores": det["scores"][keep].float().cpu().numpy(),
+                            "masks": det["masks"][keep].float().cpu().numpy(),
+                        }
+                    )
+        return out[0] if single else out
+
+
+def load(path: str | Path, device: str = "cpu", batch_size: int = 4) -> Predictor:
+    """A ``Predictor`` from ``model.pt`` (funcbin export) or a training checkpoint.
+
+    ``device``: "cpu", "cuda", "cuda:1", ... Loading a TorchScript bundle imports
+    torchvision (its ops) but none of funcbin's training code.
+    """
+    import torch
+
+    path = Path(path)
+    if str(device).startswith("cuda") and not torch.cuda.is_available():
+        raise UserError(f"device {device!r}: CUDA is not available here; use --device cpu")
+    kind = kind_of(path)
+    if kind == "torchscript":
+        module, meta = load_torchscript(path, device)
+    else:
+        from infer.build import eager_from_checkpoint
+
+        module, meta = eager_from_checkpoint(read_checkpoint(path), path)
+        module = module.to(device)
+    log.debug("loaded %s %s on %s", kind, path, device)
+    return Predictor(module, meta, kind, str(device), path, batch_size=batch_size)
