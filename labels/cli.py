@@ -1,0 +1,88 @@
+"""``funcbin parts make | check | show``: built-in parts, validation, pictures.
+
+Nothing heavy is imported at module level; handlers import what they need.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("parts", help="annotated parts: make the built-ins, check a part, draw it")
+    sub = p.add_subparsers(dest="parts_command", metavar="ACTION")
+
+    mk = sub.add_parser("make", help="write the built-in parts (rods A-D, bolt) as PLY + .labels.json")
+    mk.add_argument("--out", default="labels/parts", help="output folder (default: labels/parts)")
+    mk.set_defaults(func=_make)
+
+    ck = sub.add_parser("check", help="check parts against sanity and functional-consistency rules")
+    ck.add_argument("files", nargs="+", metavar="FILE", help="mesh (.ply/.obj/.glb), with or without a .labels.json beside it")
+    _load_options(ck)
+    ck.set_defaults(func=_check)
+
+    sh = sub.add_parser("show", help="draw a part coloured by function from a few viewpoints (PNG)")
+    sh.add_argument("file", metavar="FILE")
+    sh.add_argument("--out", default=None, help="PNG path (default: FILE with .png)")
+    sh.add_argument("--size", type=int, default=400, help="pixels per view (default 400)")
+    _load_options(sh)
+    sh.set_defaults(func=_show)
+
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _load_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--family", default=None, help="part family when the file has no sidecar (connecting_rod, bolt); default: inferred")
+    p.add_argument("--tolerance", type=int, default=40, help="max per-channel distance (0-255) of a vertex colour from the palette (default 40)")
+
+
+def _make(args) -> int:
+    from labels.make import make_parts
+
+    for path in make_parts(args.out):
+        print(path)
+    return 0
+
+
+def _check(args) -> int:
+    from funcbin.errors import UserError
+    from labels.consistency import check_part
+    from labels.partio import load_part
+
+    status = 0
+    for file in args.files:
+        try:
+            part = load_part(file, family=args.family, tolerance=args.tolerance, validate=False)
+        except UserError as e:
+            msg = str(e)
+            print(msg if msg.startswith(str(file)) else f"{file}: {msg}", file=sys.stderr)
+            status = 2
+            continue
+        findings = check_part(part)
+        errors = [f for f in findings if f.level == "error"]
+        for f in findings:
+            print(f"{file}: {f.level}: {f.message}", file=sys.stderr)
+        if errors:
+            status = 2
+        else:
+            n_warn = len(findings)
+            print(
+                f"{file}: ok: {part.family} {part.name!r}, {len(part.mesh.vertices)} vertices, "
+                f"{len(part.mesh.faces)} faces, regions {', '.join(r.name for r in part.regions)}"
+                + (f" ({n_warn} warning{'s' * (n_warn != 1)})" if n_warn else "")
+            )
+    return status
+
+
+def _show(args) -> int:
+    from pathlib import Path
+
+    from labels.partio import load_part
+    from labels.show import render_part_png
+
+    part = load_part(args.file, family=args.family, tolerance=args.tolerance, validate=False)
+    out = Path(args.out) if args.out else Path(args.file).with_suffix(".png")
+    render_part_png(part, out, size_px=args.size)
+    print(out)
+    return 0
