@@ -1,0 +1,466 @@
+"""One grasp-carry-insert trial in pybullet: approach G, close, lift, carry A over the shaft, lower.
+
+``run_trial(scene, estimate, cfg)`` builds a fresh world (floor, bin, shaft, the settled
+pile), spawns the gripper at the pre-grasp pose, and plays the motion the paper's robot
+plays (5.1): approach G along its approach axis, close with a bounded force, lift, move
+so the action point A is over the shaft, lower. Friction and contact decide what
+happens; the trial only watches and names the first thing that went wrong:
+
+==========================  ================================================================
+``approach_collision``      the gripper hit the bin/floor, pushed the pile harder than
+                            ``approach_force_limit_n``, or could not reach the grasp pose
+``missed_grasp``            no part between both pads after closing (gap closed, or no part
+                            touching both pads)
+``tangled_lift``            another part rose with the lift (``tangle_rise_m``)
+``slip_or_drop``            the part moved in the grip beyond ``slip_tol_m`` or fell
+``gripper_shaft_collision`` a gripper link touched the shaft
+``wrong_hole``              A was in a hole other than the one meant for the shaft
+``missed_shaft``            the assembly hole did not go over the shaft to ``insert_depth_m``
+``no_estimate``             the estimator gave no candidate
+==========================  ================================================================
+
+Success: the assembly hole's centre is below the shaft top by ``insert_depth_m`` or more,
+the shaft axis passes through the hole, the hole axis is within ``max_tilt_deg`` of the
+shaft axis, and no gripper link ever touched the shaft.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from assembly import world
+from assembly.geometry import angle_between, downward_frame, gripper_frame, transform_points, unit
+from assembly.gripper import Gripper, GripperConfig
+
+log = logging.getLogger(__name__)
+
+REASONS = (
+    "approach_collision",
+    "missed_grasp",
+    "slip_or_drop",
+    "tangled_lift",
+    "wrong_hole",
+    "missed_shaft",
+    "gripper_shaft_collision",
+    "no_estimate",
+)
+
+
+@dataclass
+class TrialConfig:
+    """Physics and motion of a trial (metres, seconds, newtons, degrees)."""
+
+    timestep_s: float = 1.0 / 240.0
+    solver_iterations: int = 50
+    settle_s: float = 0.25  # let the pile settle on the trial's own collision shapes
+    part_friction: float = 0.5
+    part_density_kg_m3: float = 1240.0  # the paper's rods are 3D printed (PLA)
+    pre_grasp_m: float = 0.10  # start this far back along the approach axis
+    finger_depth_m: float = 0.012  # fingertips go this far past G along the approach
+    opening_margin_m: float = 0.02  # open to the estimate's opening plus this (capped at stroke)
+    approach_speed_m_s: float = 0.15
+    approach_force_limit_n: float = 20.0  # summed normal force on the pile during approach
+    track_tol_m: float = 0.006  # a pose the arm cannot reach within this is blocked
+    close_time_s: float = 0.7
+    min_gap_m: float = 0.002  # closed further than this: nothing was grasped
+    lift_m: float = 0.15
+    lift_speed_m_s: float = 0.15
+    hold_s: float = 0.3
+    slip_tol_m: float = 0.01
+    tangle_rise_m: float = 0.03
+    carry_height_m: float = 0.12  # A above the shaft top while carrying
+    carry_speed_m_s: float = 0.3
+    turn_speed_rad_s: float = 1.5
+    lower_speed_m_s: float = 0.05
+    shaft_height_m: float = 0.06
+    shaft_xy_m: list[float] | None = None  # default: beside the bin on +x
+    shaft_gap_m: float = 0.15  # distance from the bin's outer wall to the shaft axis
+    insert_depth_m: float = 0.015  # hole centre below the shaft top
+    lower_extra_m: float = 0.01  # the arm aims A this far below the insertion depth
+    max_tilt_deg: float = 20.0
+    gripper: GripperConfig = field(default_factory=GripperConfig)
+
+    def __post_init__(self):
+        if not 1e-4 <= self.timestep_s <= 0.02:
+            raise ValueError(f"trial.timestep_s: {self.timestep_s} out of range [1e-4, 0.02]")
+        if self.shaft_xy_m is not None and len(self.shaft_xy_m) != 2:
+            raise ValueError("trial.shaft_xy_m: two numbers [x, y] or null")
+        for name in ("pre_grasp_m", "lift_m", "approach_speed_m_s", "lift_speed_m_s",
+                     "carry_speed_m_s", "lower_speed_m_s", "shaft_height_m", "insert_depth_m",
+                     "part_density_kg_m3", "turn_speed_rad_s"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"trial.{name}: must be > 0, got {getattr(self, name)}")
+
+
+@dataclass
+class TrialScene:
+    """A settled pile: the part type, its collision OBJ, each part's pose, the bin."""
+
+    part: object  # labels.Part
+    collision_obj: str
+    poses: list[tuple[int, np.ndarray]]  # (part id, (4, 4) T_world_part)
+    bin: dict | None = None  # {"inner_size_m", "wall_height_m", "wall_thickness_m"}
+
+
+@dataclass
+class TrialResult:
+    success: bool
+    reason: str  # "" on success, else one of REASONS
+    grasped_part: int | None = None
+    target_part: int | None = None  # the part whose hole A was in, if any
+    target_hole: str | None = None
+    hole_depth_m: float | None = None  # assembly hole centre below the shaft top
+    hole_offset_m: float | None = None  # hole centre from the shaft axis
+    hole_tilt_deg: float | None = None
+    sim_time_s: float = 0.0
+    images: dict = field(default_factory=dict, repr=False)  # name -> (H, W, 3) uint8
+
+    def row(self) -> dict:
+        """Plain values for the CSV (no images)."""
+        def r(v, k=4):
+            return None if v is None else round(float(v), k)
+
+        return {
+            "success": int(self.success), "reason": self.reason,
+            "grasped_part": self.grasped_part, "target_part": self.target_part,
+            "target_hole": self.target_hole, "hole_depth_m": r(self.hole_depth_m),
+            "hole_offset_m": r(self.hole_offset_m), "hole_tilt_deg": r(self.hole_tilt_deg, 2),
+            "sim_time_s": r(self.sim_time_s, 3),
+        }
+
+
+def part_holes(part) -> list:
+    """The part's holes as (region name, Hole), in region order."""
+    return [(r.name, r.hole) for r in part.regions if r.hole is not None and r.function == "action"]
+
+
+def assembly_hole(part) -> tuple[str, object]:
+    """The hole meant for the shaft: ``meta["assembly_region"]`` if named, else the hole whose
+    diameter is closest to shaft diameter + clearance among those wider than the shaft."""
+    holes = part_holes(part)
+    if not holes:
+        raise ValueError(f"{part.name}: no hole regions; a trial needs a part with a hole")
+    name = part.meta.get("assembly_region") or part.meta.get("assembly_hole")
+    if name:
+        for n, h in holes:
+            if n == name:
+                return n, h
+    d = float(part.meta["shaft_diameter_m"])
+    want = d + float(part.meta.get("clearance_m", 0.005))
+    wide = [(n, h) for n, h in holes if h.diameter_m > d] or holes
+    return min(wide, key=lambda nh: abs(nh[1].diameter_m - want))
+
+
+def shaft_position(cfg: TrialConfig, bin_spec: dict | None) -> np.ndarray:
+    """(2,) shaft axis position: ``cfg.shaft_xy_m`` or beside the bin's +x wall."""
+    if cfg.shaft_xy_m is not None:
+        return np.asarray(cfg.shaft_xy_m, dtype=np.float64)
+    half_x = 0.25
+    if bin_spec:
+        half_x = float(bin_spec["inner_size_m"][0]) / 2 + float(bin_spec["wall_thickness_m"])
+    return np.array([half_x + cfg.shaft_gap_m, 0.0])
+
+
+class _Trial:
+    """The state of one running trial (one world in one client)."""
+
+    def __init__(self, cid: int, scene: TrialScene, cfg: TrialConfig, snapshots: bool):
+        self.cid = cid
+        self.cfg = cfg
+        self.scene = scene
+        self.snapshots = snapshots
+        self.steps = 0
+        import pybullet as pb
+
+        self.pb = pb
+        world.reset(cid, cfg.timestep_s, cfg.solver_iterations)
+        self.floor = world.add_floor(cid, cfg.part_friction)
+        self.walls = world.add_bin(cid, scene.bin, cfg.part_friction) if scene.bin else []
+        part = scene.part
+        self.shaft_d = float(part.meta["shaft_diameter_m"])
+        self.shaft_xy = shaft_position(cfg, scene.bin)
+        self.shaft = world.add_shaft(cid, self.shaft_xy, self.shaft_d, cfg.shaft_height_m)
+        from datagen.physics import mass_properties
+
+        mass = mass_properties(part, cfg.part_density_kg_m3)["mass_kg"]
+        self.bodies: dict[int, int] = {}
+        shape = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(scene.collision_obj),
+                                        physicsClientId=cid)  # one shape, shared by every body
+        for pid, T in scene.poses:
+            self.bodies[int(pid)] = world.add_part(cid, scene.collision_obj, mass, T,
+                                                   cfg.part_friction, shape)
+        self.part_of_body = {b: k for k, b in self.bodies.items()}
+        self.static = {self.floor, self.shaft, *self.walls}
+        self.grip: Gripper | None = None
+        self.shaft_touched = False
+
+    # --- stepping ----------------------------------------------------------------
+    def step(self, n: int = 1, monitor=None) -> str | None:
+        for _ in range(n):
+            self.pb.stepSimulation(physicsClientId=self.cid)
+            self.steps += 1
+            if self.grip is not None and self.grip.contacts(self.shaft):
+                self.shaft_touched = True
+            if monitor is not None:
+                why = monitor()
+                if why:
+                    return why
+        return None
+
+    def move(self, T_target: np.ndarray, speed_m_s: float, monitor=None) -> str | None:
+        """Drive the TCP to ``T_target`` in a straight line (slerped rotation), then let it
+        settle; returns a monitor's failure or None. Blocked arms are the caller's to judge."""
+        g = self.grip
+        T0 = g.pose()
+        dist = float(np.linalg.norm(T_target[:3, 3] - T0[:3, 3]))
+        rots = Rotation.from_matrix(np.stack([T0[:3, :3], T_target[:3, :3]]))
+        ang = float((rots[0].inv() * rots[1]).magnitude())
+        dt = self.cfg.timestep_s
+        n = max(1, math.ceil(max(dist / speed_m_s, ang / self.cfg.turn_speed_rad_s) / dt))
+        slerp = Slerp([0.0, 1.0], rots)
+        mon = None if monitor is None else (lambda: monitor(T))
+        for i in range(1, n + 1):
+            s = i / n
+            T = np.eye(4)
+            T[:3, :3] = slerp([s]).as_matrix()[0]
+            T[:3, 3] = (1 - s) * T0[:3, 3] + s * T_target[:3, 3]
+            g.command(T)
+            why = self.step(1, mon)
+            if why:
+                return why
+        for _ in range(int(0.25 / dt)):
+            why = self.step(1, mon)
+            if why:
+                return why
+            if self.pose_error(T_target) < 0.5 * self.cfg.track_tol_m:
+                break
+        return None
+
+    def pose_error(self, T_target: np.ndarray) -> float:
+        return float(np.linalg.norm(self.grip.pose()[:3, 3] - T_target[:3, 3]))
+
+    def snapshot(self, name: str, target: np.ndarray) -> None:
+        if not self.snapshots:
+            return
+        pb = self.pb
+        w, h = 320, 240
+        eye = np.asarray(target) + np.array([0.32, -0.38, 0.30])
+        view = pb.computeViewMatrix(eye.tolist(), list(map(float, target)), [0, 0, 1])
+        proj = pb.computeProjectionMatrixFOV(50, w / h, 0.05, 3.0)
+        img = pb.getCameraImage(w, h, view, proj, renderer=pb.ER_TINY_RENDERER,
+                                physicsClientId=self.cid)
+        rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (h, w, 4))
+        self.images[name] = rgba[:, :, :3].copy()
+
+    # --- queries -----------------------------------------------------------------
+    def part_pose(self, pid: int) -> np.ndarray:
+        return world.body_pose(self.cid, self.bodies[pid])
+
+    def parts_touching(self, link: int) -> set[int]:
+        """Part ids touching gripper link ``link`` (0, 1: the fingers)."""
+        return {self.part_of_body[b] for lk, b, _, _ in self.grip.contacts()
+                if lk == link and b in self.part_of_body}
+
+    def targeted_hole(self, A_world: np.ndarray) -> tuple[int | None, str | None]:
+        """The (part id, hole name) whose bore A lies in (radially inside, within 5 cm axially)."""
+        best = (None, None, np.inf)
+        for pid in self.bodies:
+            T = self.part_pose(pid)
+            for name, hole in part_holes(self.scene.part):
+                c = transform_points(T, hole.centre)
+                ax = unit(T[:3, :3] @ np.asarray(hole.axis, dtype=np.float64))
+                d = A_world - c
+                axial = float(np.dot(d, ax))
+                radial = float(np.linalg.norm(d - axial * ax))
+                if radial < hole.diameter_m / 2 and abs(axial) < 0.05 and radial < best[2]:
+                    best = (pid, name, radial)
+        return best[0], best[1]
+
+
+def run_trial(scene: TrialScene, estimate: dict | None, cfg: TrialConfig, *,
+              cid: int | None = None, snapshots: bool = False) -> TrialResult:
+    """Play one trial; ``estimate`` is a candidate ``{"G": {...}, "A": {...}}`` (CONTRACTS.md
+    estimate JSON: G position_world, approach_world, jaw_axis_world, opening_m; A
+    position_world) or None. ``cid``: a pybullet client to reuse (it is reset)."""
+    own = cid is None
+    if own:
+        cid = world.new_client(cfg.timestep_s, cfg.solver_iterations)
+    try:
+        t = _Trial(cid, scene, cfg, snapshots)
+        t.images = {}
+        res = _play(t, estimate)
+        res.sim_time_s = t.steps * cfg.timestep_s
+        res.images = t.images
+        return res
+    finally:
+        if own:
+            import pybullet as pb
+
+            pb.disconnect(cid)
+
+
+def _play(t: _Trial, estimate: dict | None) -> TrialResult:
+    cfg, gcfg = t.cfg, t.cfg.gripper
+    dt = cfg.timestep_s
+    t.step(int(round(cfg.settle_s / dt)))
+    if not estimate or "G" not in estimate or "A" not in estimate:
+        return TrialResult(False, "no_estimate")
+    G = estimate["G"]
+    g_pos = np.asarray(G["position_world"], dtype=np.float64)
+    approach = unit(G.get("approach_world", [0.0, 0.0, -1.0]))
+    if approach[2] > 0:  # an outward surface normal: the gripper moves against it
+        approach = -approach
+    jaw = G.get("jaw_axis_world")
+    if jaw is None:
+        a = float(G.get("jaw_angle_rad", 0.0))
+        jaw = [math.cos(a), math.sin(a), 0.0]
+    R = gripper_frame(approach, jaw)
+    A_world = np.asarray(estimate["A"]["position_world"], dtype=np.float64)
+    target_part, target_hole = t.targeted_hole(A_world)
+    res = TrialResult(False, "", target_part=target_part, target_hole=target_hole)
+
+    T_grasp = np.eye(4)
+    T_grasp[:3, :3] = R
+    T_grasp[:3, 3] = g_pos + approach * cfg.finger_depth_m
+    T_pre = T_grasp.copy()
+    T_pre[:3, 3] = T_grasp[:3, 3] - approach * cfg.pre_grasp_m
+    opening = G.get("opening_m")
+    gap = gcfg.stroke_m if opening is None else min(gcfg.stroke_m, float(opening) + cfg.opening_margin_m)
+    t.grip = Gripper(t.cid, gcfg, T_pre, gap)
+    g = t.grip
+
+    # --- approach --------------------------------------------------------------------
+    def on_approach(T_cmd):
+        push = 0.0
+        for _, b, _, f in g.contacts():
+            if b in t.static and b != t.shaft:
+                return "approach_collision"
+            if b in t.part_of_body:
+                push += f
+        return "approach_collision" if push > cfg.approach_force_limit_n else None
+
+    t.pb.performCollisionDetection(physicsClientId=t.cid)
+    if any(b in t.static and d < -0.002 for b, d in _penetrations(t)):
+        res.reason = "approach_collision"
+        return res
+    why = t.move(T_grasp, cfg.approach_speed_m_s, on_approach)
+    if why or t.pose_error(T_grasp) > cfg.track_tol_m:
+        res.reason = "approach_collision"
+        return res
+
+    # --- close ---------------------------------------------------------------------
+    g.close()
+    n_close = int(round(cfg.close_time_s / dt))
+    for i in range(n_close):
+        t.step(1)
+        if i > 20 and max(abs(v) for v in g.finger_speeds()) < 1e-3:
+            break
+    t.step(int(0.1 / dt))
+    t.snapshot("grasp", T_grasp[:3, 3])
+    held = t.parts_touching(0) & t.parts_touching(1)
+    if g.gap() < cfg.min_gap_m or not held:
+        res.reason = "missed_grasp"
+        return res
+    pid = min(held, key=lambda k: np.linalg.norm(t.part_pose(k)[:3, 3] - g_pos))
+    res.grasped_part = pid
+    T_g0 = g.pose()
+    rel0 = np.linalg.inv(T_g0) @ t.part_pose(pid)
+    A_grip = transform_points(np.linalg.inv(T_g0), A_world)
+    z0 = {k: t.part_pose(k)[2, 3] for k in t.bodies if k != pid}
+
+    def slipped() -> bool:
+        rel = np.linalg.inv(g.pose()) @ t.part_pose(pid)
+        return float(np.linalg.norm(rel[:3, 3] - rel0[:3, 3])) > cfg.slip_tol_m
+
+    def on_carry(T_cmd):
+        if t.shaft_touched:
+            return "gripper_shaft_collision"
+        if not (t.parts_touching(0) | t.parts_touching(1)) & {pid}:
+            return "slip_or_drop"
+        return None
+
+    # --- lift ----------------------------------------------------------------------
+    T_lift = T_g0.copy()
+    T_lift[2, 3] += cfg.lift_m
+    t.move(T_lift, cfg.lift_speed_m_s, on_carry)
+    t.step(int(round(cfg.hold_s / dt)))
+    if any(t.part_pose(k)[2, 3] - z0[k] > cfg.tangle_rise_m for k in z0):
+        res.reason = "tangled_lift"
+        return res
+    if t.shaft_touched:
+        res.reason = "gripper_shaft_collision"
+        return res
+    if slipped() or not (t.parts_touching(0) & t.parts_touching(1)) & {pid}:
+        res.reason = "slip_or_drop"
+        return res
+
+    # --- carry A over the shaft, gripper turned straight down ----------------------------
+    R_down = downward_frame(T_g0[:3, :3])
+    top = np.array([t.shaft_xy[0], t.shaft_xy[1], cfg.shaft_height_m])
+
+    def tcp_for(a_target: np.ndarray) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = R_down
+        T[:3, 3] = a_target - R_down @ A_grip
+        return T
+
+    T_turn = tcp_for(transform_points(T_lift, A_grip))
+    T_turn[2, 3] = max(T_turn[2, 3], T_lift[2, 3])
+    above = top + np.array([0, 0, cfg.carry_height_m])
+    T_above = tcp_for(above)
+    T_turn[2, 3] = max(T_turn[2, 3], T_above[2, 3])
+    for T_target, speed in ((T_turn, cfg.carry_speed_m_s), (T_above, cfg.carry_speed_m_s)):
+        why = t.move(T_target, speed, on_carry)
+        if why:
+            res.reason = why
+            return res
+    if slipped():
+        res.reason = "slip_or_drop"
+        return res
+
+    # --- lower onto the shaft ----------------------------------------------------------
+    T_in = tcp_for(top - np.array([0, 0, cfg.insert_depth_m + cfg.lower_extra_m]))
+    def on_lower(T_cmd):
+        # a force-limited insertion: the arm stops where the part (or gripper) is blocked
+        if t.shaft_touched:
+            return "gripper_shaft_collision"
+        return "blocked" if t.pose_error(T_cmd) > cfg.track_tol_m else None
+
+    why = t.move(T_in, cfg.lower_speed_m_s, on_lower)
+    if why == "blocked":
+        g.command(g.pose())
+    t.step(int(0.2 / dt))
+    t.snapshot("insert", top)
+
+    # --- judge -------------------------------------------------------------------------
+    name, hole = assembly_hole(t.scene.part)
+    T_p = t.part_pose(pid)
+    c = transform_points(T_p, hole.centre)
+    ax = T_p[:3, :3] @ np.asarray(hole.axis, dtype=np.float64)
+    res.hole_depth_m = float(top[2] - c[2])
+    res.hole_offset_m = float(np.linalg.norm(c[:2] - top[:2]))
+    res.hole_tilt_deg = math.degrees(angle_between(ax, [0, 0, 1], undirected=True))
+    inserted = (
+        res.hole_depth_m >= cfg.insert_depth_m
+        and res.hole_offset_m < hole.diameter_m / 2
+        and res.hole_tilt_deg <= cfg.max_tilt_deg
+    )
+    if t.shaft_touched:
+        res.reason = "gripper_shaft_collision"
+    elif inserted:
+        res.success = True
+    elif target_part == pid and target_hole is not None and target_hole != name:
+        res.reason = "wrong_hole"
+    else:
+        res.reason = "missed_shaft"
+    return res
+
+
+def _penetrations(t: _Trial) -> list[tuple[int, float]]:
+    return [(c[2], float(c[8])) for c in t.pb.getContactPoints(bodyA=t.grip.body,
+                                                               physicsClientId=t.cid)]
