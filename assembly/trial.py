@@ -61,7 +61,7 @@ class TrialConfig:
     part_friction: float = 0.5
     part_density_kg_m3: float = 1240.0  # the paper's rods are 3D printed (PLA)
     pre_grasp_m: float = 0.10  # start this far back along the approach axis
-    finger_depth_m: float = 0.012  # fingertips go this far past G along the approach
+    finger_depth_m: float = 0.010  # fingertips go this far past G along the approach
     opening_margin_m: float = 0.02  # open to the estimate's opening plus this (capped at stroke)
     approach_speed_m_s: float = 0.15
     approach_force_limit_n: float = 20.0  # summed normal force on the pile during approach

@@ -1,0 +1,95 @@
+"""The physical trial: a rod lying flat, grasped by hand-given G and A."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from assembly.trial import TrialConfig, TrialScene, assembly_hole, run_trial
+
+BIN = {"inner_size_m": [0.4, 0.3], "wall_height_m": 0.12, "wall_thickness_m": 0.05}
+
+
+@pytest.fixture(scope="module")
+def rod(tmp_path_factory):
+    from datagen.decompose import collision_obj
+    from labels import load_part
+
+    part = load_part("labels/parts/rod_A.ply")
+    obj = collision_obj(part, tmp_path_factory.mktemp("hulls"))
+    lo, hi = np.asarray(part.mesh.bounds)
+    T = np.eye(4)
+    T[2, 3] = -lo[2] + 2e-4  # flat on the floor
+    scene = TrialScene(part, str(obj), [(1, T)], BIN)
+    top = float(hi[2] - lo[2])  # world z of the rod's top face
+    return part, scene, T, top
+
+
+def _estimate(g_xy, top, jaw, a_world, opening=0.085):
+    return {
+        "G": {"position_world": [g_xy[0], g_xy[1], top], "approach_world": [0.0, 0.0, -1.0],
+              "jaw_axis_world": jaw, "opening_m": opening},
+        "A": {"position_world": list(a_world)},
+    }
+
+
+def _bar_and_ring(part, T):
+    big = part.region("big_end_hole").hole
+    small = part.region("small_end_hole").hole
+    # bar midway between the rings' inner edges; the big ring's band half-way out
+    x_bar = 0.5 * (big.centre[0] + big.diameter_m / 2 + small.centre[0] - small.diameter_m / 2)
+    outer = part.meta["width_m"] / 2
+    x_ring = big.centre[0] - 0.5 * (big.diameter_m / 2 + outer)
+    a_world = T[:3, :3] @ big.centre + T[:3, 3]
+    return x_bar, x_ring, a_world
+
+
+def test_rod_grasped_on_the_bar_goes_over_the_shaft(rod):
+    part, scene, T, top = rod
+    x_bar, _, a_world = _bar_and_ring(part, T)
+    cfg = TrialConfig()
+    res = run_trial(scene, _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], a_world), cfg)
+    assert res.success, res
+    assert res.reason == ""
+    assert res.grasped_part == 1 and res.target_hole == assembly_hole(part)[0]
+    assert res.hole_depth_m >= cfg.insert_depth_m
+    # the hole sits on the shaft within the clearance (0.5 cm on the diameter)
+    assert res.hole_offset_m <= part.meta["clearance_m"]
+
+
+def test_rod_grasped_at_its_ring_hits_the_shaft(rod):
+    part, scene, T, top = rod
+    _, x_ring, a_world = _bar_and_ring(part, T)
+    # jaws across the ring's band: one finger inside the hole, where the shaft goes
+    band = (part.meta["width_m"] - part.region("big_end_hole").hole.diameter_m) / 2
+    est = _estimate([x_ring, 0.0], top, [1.0, 0.0, 0.0], a_world, opening=band)
+    res = run_trial(scene, est, TrialConfig())
+    assert not res.success
+    assert res.reason == "gripper_shaft_collision"
+    assert res.grasped_part == 1  # it did hold the rod; the shaft is what failed it
+
+
+def test_grasp_in_empty_air_is_a_missed_grasp(rod):
+    part, scene, T, top = rod
+    _, _, a_world = _bar_and_ring(part, T)
+    res = run_trial(scene, _estimate([0.0, -0.09], top, [1.0, 0.0, 0.0], a_world), TrialConfig())
+    assert not res.success
+    assert res.reason == "missed_grasp"
+    assert res.grasped_part is None
+
+
+def test_action_point_in_the_small_hole_is_the_wrong_hole(rod):
+    part, scene, T, top = rod
+    x_bar, _, _ = _bar_and_ring(part, T)
+    small = part.region("small_end_hole").hole
+    a_small = T[:3, :3] @ small.centre + T[:3, 3]
+    res = run_trial(scene, _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], a_small), TrialConfig())
+    assert not res.success
+    assert res.reason == "wrong_hole"
+    assert res.target_hole == "small_end_hole"
+
+
+def test_no_candidate_is_recorded_as_no_estimate(rod):
+    _, scene, _, _ = rod
+    res = run_trial(scene, None, TrialConfig())
+    assert (res.success, res.reason) == (False, "no_estimate")
