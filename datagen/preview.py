@@ -1,0 +1,140 @@
+"""Preview overlays of a dataset, like the paper's Fig. 8(c).
+
+Each frame's depth (paper eq. 1, 8-bit) in grey, the visible surface coloured by
+function with the taxonomy palette (grasping blue, action red, action assist yellow),
+the hole action regions (pixels that see through a hole) in the action colour, and a
+white outline around every part instance.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+from pathlib import Path
+
+import numpy as np
+
+from funcbin.errors import UserError
+
+log = logging.getLogger(__name__)
+
+_FRAME_RE = re.compile(r"^f(\d+)\.depth\.png$")
+
+
+def _frames(dataset_dir: Path) -> list[tuple[int, int]]:
+    """(scene, frame) of every depth PNG under ``scenes/``, sorted."""
+    out = []
+    for d in sorted((dataset_dir / "scenes").iterdir()):
+        if not d.is_dir() or not d.name.isdigit():
+            continue
+        for f in d.iterdir():
+            m = _FRAME_RE.match(f.name)
+            if m:
+                out.append((int(d.name), int(m.group(1))))
+    return sorted(out)
+
+
+def _read_png(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise UserError(f"{path}: missing or not a PNG; regenerate the scene")
+    return img
+
+
+def _load_frame_pngs(dataset_dir: Path, scene: int, frame: int) -> dict:
+    """The label maps of one frame read straight from the PNGs (CONTRACTS.md)."""
+    from funcbin.depth import mm_to_m
+
+    base = dataset_dir / "scenes" / f"{scene:06d}" / f"f{frame:02d}"
+    maps = {"depth_m": mm_to_m(_read_png(Path(f"{base}.depth.png")))}
+    for key in ("instance", "function", "hole"):
+        p = Path(f"{base}.{key}.png")
+        maps[key] = _read_png(p) if p.exists() else np.zeros(maps["depth_m"].shape, np.uint16)
+    return maps
+
+
+def _load_frame(dataset_dir: Path, scene: int, frame: int) -> dict:
+    try:
+        from datagen.io import load_frame
+    except ImportError:
+        return _load_frame_pngs(dataset_dir, scene, frame)
+    return load_frame(dataset_dir, scene, frame)
+
+
+def _palette(manifest: dict) -> dict[int, tuple[int, int, int]]:
+    """Function category id -> RGB from the manifest's categories (taxonomy colours)."""
+    from labels import taxonomy
+
+    out = {}
+    for c in manifest.get("categories", []):
+        colour = c.get("color")
+        if colour is None:
+            colour = taxonomy.BY_NAME[c.get("function") or c.get("supercategory")].color
+        out[int(c["id"])] = tuple(int(v) for v in colour)
+    return out
+
+
+def overlay(maps: dict, palette: dict[int, tuple[int, int, int]], p_min_m: float, p_max_m: float,
+            alpha: float = 0.55) -> np.ndarray:
+    """(H, W, 3) uint8 RGB overlay of one frame's maps (see the module docstring)."""
+    import cv2
+
+    from funcbin.depth import encode_u8
+    from labels import taxonomy
+
+    grey = encode_u8(maps["depth_m"], p_min_m, p_max_m)
+    img = np.repeat(grey[..., None], 3, axis=2).astype(np.float32)
+    fn = np.asarray(maps["function"])
+    lut = np.zeros((256, 3), np.float32)
+    for cid, rgb in palette.items():
+        lut[cid] = rgb
+    coloured = fn > 0
+    img[coloured] = (1 - alpha) * img[coloured] + alpha * lut[fn[coloured]]
+    hole = np.asarray(maps["hole"]) > 0
+    img[hole] = 0.2 * img[hole] + 0.8 * np.array(taxonomy.BY_NAME["action"].color, np.float32)
+    inst = np.asarray(maps["instance"]).astype(np.uint16)
+    k3 = np.ones((3, 3), np.uint8)
+    edge = (cv2.dilate(inst, k3) != cv2.erode(inst, k3)) & (cv2.dilate(inst, k3) > 0)
+    img[edge] = 255.0
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def write_previews(dataset_dir, out_dir, n: int) -> list[Path]:
+    """Write overlays of the first ``n`` frames (by scene, then frame) of a dataset.
+
+    dataset_dir : a dataset folder (dataset.json, scenes/); out_dir : where the PNGs go,
+    named ``{scene:06d}_f{frame:02d}.png``. Returns their paths.
+    """
+    import cv2
+
+    from funcbin.io import write_bytes
+
+    dataset_dir, out_dir = Path(dataset_dir), Path(out_dir)
+    if n < 1:
+        raise UserError(f"preview: n must be at least 1, got {n}")
+    mpath = dataset_dir / "dataset.json"
+    if not mpath.is_file() or not (dataset_dir / "scenes").is_dir():
+        raise UserError(f"{dataset_dir}: not a funcbin dataset (no dataset.json or scenes/); pass the folder `funcbin dataset` wrote")
+    try:
+        manifest = json.loads(mpath.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise UserError(f"{mpath}: not valid JSON ({e.msg}); regenerate the dataset") from None
+    enc = manifest.get("encoding", {})
+    palette = _palette(manifest)
+    frames = _frames(dataset_dir)[:n]
+    paths = []
+    for scene, frame in frames:
+        maps = _load_frame(dataset_dir, scene, frame)
+        d = np.asarray(maps["depth_m"])
+        p_min = enc.get("p_min_m", float(d[d > 0].min()) if (d > 0).any() else 0.0)
+        p_max = enc.get("p_max_m", float(d.max()) if (d > 0).any() else 1.0)
+        rgb = overlay(maps, palette, p_min, p_max)
+        ok, png = cv2.imencode(".png", rgb[..., ::-1])
+        if not ok:
+            raise RuntimeError("PNG encoding failed")
+        paths.append(write_bytes(out_dir / f"{scene:06d}_f{frame:02d}.png", png.tobytes()))
+    log.info("wrote %d previews to %s", len(paths), out_dir)
+    return paths
