@@ -56,7 +56,9 @@ def _check(args) -> int:
             part = load_part(file, family=args.family, tolerance=args.tolerance, validate=False)
         except UserError as e:
             msg = str(e)
-            print(msg if msg.startswith(str(file)) else f"{file}: {msg}", file=sys.stderr)
+            if msg.startswith(f"{file}: "):
+                msg = msg[len(f"{file}: "):]
+            print(f"{file}: error: {msg}", file=sys.stderr)
             status = 2
             continue
         findings = check_part(part)

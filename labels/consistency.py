@@ -218,9 +218,9 @@ def consistency_findings(part) -> list[Finding]:
                 ang = _angle_deg(da, db)
                 if ang > max_deg:
                     out.append(Finding("error", "directions", f"{ra.name!r} ({fa}) and {rb.name!r} ({fb}) point {ang:.0f} deg apart (at most {max_deg:.0f})"))
-    for key in rules.required_meta:
-        if key not in part.meta:
-            out.append(Finding("warning", "meta", f"meta has no {key!r} (the assembly trials need it); add it in the sidecar's \"meta\""))
+    missing = [k for k in rules.required_meta if k not in part.meta]
+    if missing:
+        out.append(Finding("warning", "meta", f"meta has no {', '.join(missing)} (the assembly trials need them); add them to the sidecar's \"meta\""))
     return out
 
 

@@ -139,6 +139,8 @@ def load_part(
     side = sidecar_path(path)
     if side.is_file():
         part = _from_sidecar(mesh, path, side)
+        if family is not None and family != part.family:
+            raise UserError(f"{side}: says family {part.family!r} but {family!r} was asked for; drop --family or fix the sidecar")
     else:
         part = _from_colors(mesh, path, family, tolerance)
     if validate:
