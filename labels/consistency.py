@@ -126,17 +126,21 @@ def sanity_findings(part) -> list[Finding]:
         wrong = used & ~bad_region & (region_fn[np.clip(vr, 0, None)] != vf)
         if wrong.any():
             out.append(Finding("warning", "region", f"{int(wrong.sum())} vertices have a function other than their region's"))
-    ff = part.face_function
     fv = vf[f]
     mixed = int((~((fv[:, 0] == fv[:, 1]) & (fv[:, 1] == fv[:, 2]))).sum())
     if mixed:
         out.append(Finding("warning", "mixed_faces", f"{mixed} faces have vertices of different functions (labelled by majority); split vertices at label boundaries"))
-    del ff
     import trimesh
 
     welded = trimesh.Trimesh(v, f, process=True)
     if not welded.is_watertight:
         out.append(Finding("warning", "watertight", "the mesh is not watertight (after merging coincident vertices); physics treats it via convex hulls, check holes and flipped faces"))
+        centre = welded.centroid
+    else:
+        centre = welded.center_mass
+    off = float(np.linalg.norm(centre))
+    if extent <= MAX_EXTENT_M and off > 0.25 * extent:
+        out.append(Finding("warning", "origin", f"the origin is {off * 1000:.0f} mm from the part's centre; datagen places parts by their origin (Blender: Object > Set Origin > Origin to Center of Mass, then move the object to 0,0,0 before export)"))
     return out
 
 
@@ -207,6 +211,13 @@ def consistency_findings(part) -> list[Finding]:
     for cat in rules.hole_categories:
         for r in cats.get(cat, []):
             out.extend(_hole_findings(part, r))
+    if rules.hole_categories:
+        ringed = {r.parent for r in part.regions if r.parent is not None}
+        for r in part.regions:
+            if r.function == "action_assist" and r.id not in ringed:
+                out.append(Finding("error", "ring", f"action_assist region {r.name!r} has no hole through it; paint action_assist only the ring around a through-hole, with a flat face around the hole"))
+            if r.function == "action" and counts_v[r.id] > 0:
+                out.append(Finding("error", "hole", f"action region {r.name!r} has vertices, but a {part.family}'s action is the hole itself (empty space); paint the hole's wall and its ring action_assist"))
     out.extend(_adjacency_findings(part, rules))
     for fa, fb, max_deg in rules.directions_agree:
         for ra in (r for r in part.regions if r.function == fa):
@@ -286,13 +297,18 @@ def _adjacency_findings(part, rules: FamilyRules) -> list[Finding]:
     w = weld(part.mesh.vertices)
     out = []
     vf = part.vertex_function
+    vr = part.vertex_region
     for fa, fb in rules.adjacent:
-        ia, ib = taxonomy.function_id(fa), taxonomy.function_id(fb)
-        if not ((vf == ia).any() and (vf == ib).any()):
+        ia = taxonomy.function_id(fa)
+        if not (vf == ia).any():
             continue  # the count rules already say what is missing
-        shared = np.intersect1d(w[vf == ia], w[vf == ib])
-        if len(shared) == 0:
-            out.append(Finding("error", "adjacent", f"no {fa} region touches an {fb} region; they must meet"))
+        wa = np.unique(w[vf == ia])
+        for r in part.regions:
+            mine = vr == r.id
+            if r.function != fb or not mine.any():
+                continue
+            if len(np.intersect1d(wa, w[mine])) == 0:
+                out.append(Finding("error", "adjacent", f"{fb} region {r.name!r} touches no {fa} region; they must meet"))
     return out
 
 

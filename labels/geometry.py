@@ -111,9 +111,9 @@ def fit_ring_holes(vertices: np.ndarray, faces: np.ndarray, min_loop_vertices: i
 
     ``faces`` are the ring's faces only. The axis is the normal most of the ring's area
     is parallel to; the cap is the faces facing along it; each cap boundary loop
-    except the outermost is a hole: centre (3,) at mid-thickness, axis (3,), diameter
-    (twice the mean radius of the loop's vertices) and depth (ring extent along the
-    axis). Returns dicts ``centre, axis, diameter_m, depth_m``, largest first.
+    except the outermost is a hole: centre (3,) = the loop's mean moved to
+    mid-thickness, axis (3,), diameter (twice the distance from the axis to the
+    nearest ring vertex) and depth (ring extent along the axis). Returns dicts ``centre, axis, diameter_m, depth_m``, largest first.
     """
     v = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
@@ -135,8 +135,8 @@ def fit_ring_holes(vertices: np.ndarray, faces: np.ndarray, min_loop_vertices: i
         return []
     diag = [float(np.ptp(rep[lp], axis=0).max()) for lp in loops]
     outer = int(np.argmax(diag))
-    used = np.unique(faces)
-    h = v[used] @ axis
+    used = v[np.unique(faces)]
+    h = used @ axis
     lo, hi = float(h.min()), float(h.max())
     holes = []
     for k, lp in enumerate(loops):
@@ -145,9 +145,11 @@ def fit_ring_holes(vertices: np.ndarray, faces: np.ndarray, min_loop_vertices: i
         p = rep[lp]
         c = p.mean(axis=0)
         c = c - (c @ axis) * axis + 0.5 * (lo + hi) * axis
-        d = p - c
+        # the bore is as wide as its narrowest point: the ring vertex nearest the axis
+        # (the cap loop alone would overstate a chamfered or counterbored hole)
+        d = used - c
         radial = d - (d @ axis)[:, None] * axis
-        r = float(np.linalg.norm(radial, axis=1).mean())
+        r = float(np.linalg.norm(radial, axis=1).min())
         holes.append({"centre": c, "axis": axis.copy(), "diameter_m": 2.0 * r, "depth_m": hi - lo})
     holes.sort(key=lambda hd: -hd["diameter_m"])
     return holes

@@ -313,3 +313,33 @@ def test_family_is_inferred_or_given(built, tmp_path):
     part = labels.load_part(path, family="bolt", validate=False)
     assert part.family == "bolt"
     assert any(f.rule == "function" for f in labels.check_part(part))
+
+
+def test_painting_a_rods_hole_wall_as_action_is_explained(built, tmp_path):
+    from labels.geometry import split_shared_vertices
+
+    rod = built["rod_A"]
+    h = rod.region("big_end_hole").hole
+    d = rod.mesh.vertices - h.centre
+    rad = np.linalg.norm(d - np.outer(d @ h.axis, h.axis), axis=1)
+    on_wall = np.abs(rad - h.diameter_m / 2) < 1e-5
+    wall_faces = np.all(on_wall[rod.mesh.faces], axis=1)
+    assert wall_faces.sum() >= 2 * 24
+    fl = rod.face_function.copy()
+    fl[wall_faces] = taxonomy.function_id("action")
+    v, f, lab = split_shared_vertices(rod.mesh.vertices, rod.mesh.faces, fl)
+    trimesh.Trimesh(v, f, vertex_colors=palette_colors(lab), process=False).export(tmp_path / "red.ply")
+    part = labels.load_part(tmp_path / "red.ply")
+    msgs = [x.message for x in labels.check_part(part) if x.level == "error"]
+    assert any("a connecting_rod's action is the hole itself (empty space)" in m for m in msgs), msgs
+
+
+def test_a_ring_detached_from_the_bar_is_a_consistency_error(built, tmp_path):
+    rod = built["rod_C"]
+    v = rod.mesh.vertices.copy()
+    v[rod.vertex_region == rod.region("small_end_ring").id] += [0.01, 0.0, 0.0]
+    _painted(labels.Part("c", rod.family, trimesh.Trimesh(v, rod.mesh.faces, process=False), rod.vertex_function, rod.vertex_region, rod.regions), tmp_path / "c.ply")
+    findings = labels.check_part(labels.load_part(tmp_path / "c.ply"))
+    msgs = [x.message for x in findings if x.level == "error"]
+    assert msgs == ["action_assist region 'small_end_ring' touches no grasping region; they must meet"]
+    assert "watertight" in [x.rule for x in findings]
