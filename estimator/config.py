@@ -1,0 +1,129 @@
+"""Estimator configuration: YAML (configs/estimator/*.yaml) -> dataclasses.
+
+Every length is in metres, every angle in radians. Defaults follow the paper
+(w1 = 1.0, w2 = 5.0, w3 = 0 or 1; Robotiq 2F-85 gripper).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from funcbin.config import from_dict, load_yaml
+
+METHODS = ("function", "baseline")
+ACTION_POINTS = ("circle_fit", "centroid")
+
+
+@dataclass
+class Weights:
+    """Eq. 2 weights: w1 normals, w2 nearest-point distance (metres), w3 object_recog."""
+
+    w1: float = 1.0
+    w2: float = 5.0
+    w3: float = 0.0
+
+
+@dataclass
+class Gripper:
+    """Parallel-jaw gripper, default a Robotiq 2F-85 (85 mm stroke).
+
+    ``opening_m``: distance between the finger pads fully open; ``finger_width_m``:
+    pad extent across the closing direction; ``finger_thickness_m``: finger extent
+    along the closing direction; ``insertion_depth_m``: how far the finger tips may
+    go below the top of what they grasp; ``min_insertion_m``: least overlap between
+    the pads and the grasped surface.
+    """
+
+    opening_m: float = 0.085
+    finger_width_m: float = 0.022
+    finger_thickness_m: float = 0.010
+    insertion_depth_m: float = 0.020
+    min_insertion_m: float = 0.004
+
+    def __post_init__(self):
+        for name in ("opening_m", "finger_width_m", "finger_thickness_m", "insertion_depth_m"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"gripper.{name}: must be > 0")
+        if not 0 < self.min_insertion_m <= self.insertion_depth_m:
+            raise ValueError("gripper.min_insertion_m: must be in (0, insertion_depth_m]")
+
+
+@dataclass
+class Graspability:
+    """Domae et al. 2014 on the grasping region (see estimator.graspability).
+
+    ``orientations`` jaw angles over [0, pi); ``sigma_m`` Gaussian smoothing on the
+    surface (metres); ``opening_px`` the opening's size in pixels the map is computed
+    at (the region of interest is scaled down to it; 0 = full resolution);
+    ``median_px`` median filter against depth speckle (1 = off);
+    ``min_contact_fraction`` share of the gap the region must cover.
+    """
+
+    orientations: int = 8
+    sigma_m: float = 0.008
+    opening_px: float = 40.0
+    median_px: int = 3
+    min_contact_fraction: float = 0.1
+
+    def __post_init__(self):
+        if self.orientations < 1:
+            raise ValueError("graspability.orientations: must be >= 1")
+        if self.sigma_m < 0:
+            raise ValueError("graspability.sigma_m: must be >= 0")
+        if self.opening_px < 0:
+            raise ValueError("graspability.opening_px: must be >= 0 (0 = full resolution)")
+        if self.median_px not in (1, 3, 5):
+            raise ValueError("graspability.median_px: must be 1, 3 or 5")
+        if not 0 < self.min_contact_fraction <= 1:
+            raise ValueError("graspability.min_contact_fraction: must be in (0, 1]")
+
+
+@dataclass
+class DepthU8:
+    """Paper eq. 1 range for depth given as 8-bit images (uint8 input)."""
+
+    p_min_m: float = 0.5
+    p_max_m: float = 1.5
+
+    def __post_init__(self):
+        if not self.p_max_m > self.p_min_m:
+            raise ValueError("depth_u8.p_max_m: must be > p_min_m")
+
+
+@dataclass
+class EstimatorConfig:
+    method: str = "function"
+    # region classes whose action regions are assembled (empty: every class)
+    action_classes: list[str] = field(default_factory=lambda: ["big_end"])
+    action_point: str = "circle_fit"
+    weights: Weights = field(default_factory=Weights)
+    gripper: Gripper = field(default_factory=Gripper)
+    graspability: Graspability = field(default_factory=Graspability)
+    depth_u8: DepthU8 = field(default_factory=DepthU8)
+    mask_threshold: float = 0.5  # model mask probability -> bool
+    min_score: float = 0.5  # model detections below this are dropped
+    min_region_px: int = 30  # regions (and holes) smaller than this are ignored
+    plane_inlier_m: float = 0.003  # ring top-surface inliers for the circle fit
+    same_object_fraction: float = 0.5  # object_recog: share of a region inside the object mask
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"method: {self.method!r} is not one of {', '.join(METHODS)}")
+        if self.action_point not in ACTION_POINTS:
+            raise ValueError(
+                f"action_point: {self.action_point!r} is not one of {', '.join(ACTION_POINTS)}"
+            )
+        if not 0 <= self.mask_threshold <= 1:
+            raise ValueError("mask_threshold: must be in [0, 1]")
+        if self.min_region_px < 1:
+            raise ValueError("min_region_px: must be >= 1")
+        if not 0 < self.same_object_fraction <= 1:
+            raise ValueError("same_object_fraction: must be in (0, 1]")
+
+
+def load_config(path: str | Path | None = None, **overrides) -> EstimatorConfig:
+    """Config from YAML ``path`` (defaults when None); ``overrides`` replace top-level keys."""
+    data = load_yaml(path) if path is not None else {}
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    return from_dict(EstimatorConfig, data, source=str(path) if path else "estimator config")

@@ -1,0 +1,355 @@
+"""Robot motion parameters from function masks and depth (paper 4.2, Fig. 5).
+
+``estimate(depth_m, K, masks, cfg)`` returns the estimate JSON of CONTRACTS.md:
+
+- ``method: function`` (the paper's method): action regions from the action-assist
+  rings (4.2.2), point clouds (eq. 1), for each action region x the grasping region
+  y maximising SC(x, y, O) (eq. 2), Graspability on y gives G[x] and its confidence,
+  A[x] is the action point of x; candidates sorted by grasp confidence (line 14).
+- ``method: baseline`` ("without function", paper 5.1): object masks, Graspability
+  over the whole part, hole detection inside the part's mask; same output.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from estimator import geometry
+from estimator.config import EstimatorConfig
+from estimator.graspability import GraspPeak, graspability
+from estimator.regions import (
+    Region,
+    bbox_of,
+    crop_cloud,
+    hole_region,
+    inner_components,
+    surface_region,
+)
+from funcbin.errors import UserError
+
+log = logging.getLogger(__name__)
+
+
+def _r(x, nd: int = 6):
+    return [round(float(v), nd) for v in np.asarray(x, dtype=np.float64).ravel()]
+
+
+def to_metres(depth, cfg: EstimatorConfig) -> np.ndarray:
+    """Depth as float metres: uint8 -> eq. 1 (``cfg.depth_u8`` range), uint16 -> mm."""
+    from funcbin import depth as fdepth
+
+    d = np.asarray(depth)
+    if d.dtype == np.uint8:
+        return fdepth.decode_u8(d, cfg.depth_u8.p_min_m, cfg.depth_u8.p_max_m).astype(np.float32)
+    if d.dtype == np.uint16:
+        return fdepth.mm_to_m(d)
+    d = np.array(d, dtype=np.float32)
+    d[~(np.isfinite(d) & (d > 0))] = 0.0
+    return d
+
+
+def _check_inputs(depth, K, masks, objects):
+    if depth.ndim != 2:
+        raise UserError(f"depth: expected an (H, W) image, got shape {depth.shape}; pass one depth map")
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise UserError("K: expected a 3x3 intrinsic matrix with fx, fy > 0; check the camera entry")
+    for name, items in (("masks", masks), ("objects", objects or [])):
+        for i, m in enumerate(items):
+            if "mask" not in m:
+                raise UserError(f"{name}[{i}]: no 'mask' key; each entry needs an (H, W) bool mask")
+            shape = np.shape(m["mask"])
+            if shape != depth.shape:
+                raise UserError(
+                    f"{name}[{i}]: mask is {shape[0] if shape else '?'}x{shape[1] if len(shape) > 1 else '?'} "
+                    f"but the depth image is {depth.shape[0]}x{depth.shape[1]}; "
+                    "masks and depth must come from the same frame at the same size"
+                )
+    if not (depth > 0).any():
+        raise UserError("depth: empty scene: no pixel has a depth measurement; check the depth image")
+    return K
+
+
+def _object_of(region: Region, objects: list[dict], frac: float) -> int | None:
+    """Index of the object mask holding at least ``frac`` of the region's support."""
+    r0, r1, c0, c1 = region.support_bbox
+    sup = region.support[r0:r1, c0:c1]
+    n = int(sup.sum())
+    if n == 0:
+        return None
+    best, best_f = None, 0.0
+    for i, o in enumerate(objects):
+        f = float((sup & o["mask"][r0:r1, c0:c1]).sum()) / n
+        if f > best_f:
+            best, best_f = i, f
+    return best if best_f >= frac else None
+
+
+def _box_distances(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Distance (G,) between the bounding box of ``points`` (n, 3) and each of ``boxes``
+    (G, 2, 3): a lower bound of the nearest-point distance."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    gap = np.maximum(0.0, np.maximum(boxes[:, 0] - hi, lo - boxes[:, 1]))
+    return np.linalg.norm(gap, axis=1)
+
+
+def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam):
+    """G of the contract from a Graspability peak: position, approach, jaw axis, angles."""
+    from scipy.spatial.transform import Rotation
+
+    col, row = peak.px
+    reach = int(np.ceil(cfg.gripper.opening_m * K[0, 0] / max(float(depth[depth > 0].min()), 1e-3)))
+    box = (max(row - reach, 0), row + reach + 1, max(col - reach, 0), col + reach + 1)
+    r0, _, c0, _ = box
+    cloud = crop_cloud(depth, K, box)
+    m = region_mask[box[0] : box[1], box[2] : box[3]] & (cloud[..., 2] > 0)
+    lr, lc = row - r0, col - c0
+    if not m[lr, lc]:  # rotation rounding: snap to the nearest region pixel
+        rr, cc = np.nonzero(m)
+        k = int(np.argmin((rr - lr) ** 2 + (cc - lc) ** 2))
+        lr, lc = int(rr[k]), int(cc[k])
+        row, col = lr + r0, lc + c0
+    pos = cloud[lr, lc].astype(np.float64)
+    # local surface normal: region points within half the opening of G
+    pts = cloud[m]
+    near = pts[np.linalg.norm(pts - pos, axis=1) <= max(cfg.gripper.opening_m / 2, 0.01)]
+    _, n = geometry.fit_plane(near if len(near) >= 6 else pts)
+    approach = -n  # from the gripper into the part
+    d = np.array([np.cos(peak.jaw_angle_rad), np.sin(peak.jaw_angle_rad)])
+    uv = np.array([col + 0.5, row + 0.5])
+    ends = np.vstack([uv - 5 * d, uv + 5 * d])
+    p2 = geometry.intersect_plane(geometry.pixel_rays(ends[:, 0], ends[:, 1], K), pos, n)
+    jaw = p2[1] - p2[0]
+    jaw -= (jaw @ n) * n
+    jaw /= np.linalg.norm(jaw)
+    if jaw[0] < -1e-9 or (abs(jaw[0]) <= 1e-9 and jaw[1] < 0):
+        jaw = -jaw  # the jaws are symmetric: one sign, for stable output
+    R_cam = np.column_stack([jaw, np.cross(approach, jaw), approach])
+    out = {
+        "position_cam": _r(pos),
+        "jaw_angle_rad": round(float(peak.jaw_angle_rad), 6),
+        "opening_m": round(float(cfg.gripper.opening_m), 6),
+        "position_world": None,
+        "approach_world": None,
+        "jaw_axis_world": None,
+    }
+    R = R_cam
+    if T_world_cam is not None:
+        T = np.asarray(T_world_cam, dtype=np.float64)
+        R = T[:3, :3] @ R_cam
+        out["position_world"] = _r(T[:3, :3] @ pos + T[:3, 3])
+        out["approach_world"] = _r(T[:3, :3] @ approach)
+        out["jaw_axis_world"] = _r(T[:3, :3] @ jaw)
+    out["angles_rad"] = _r(Rotation.from_matrix(R).as_euler("xyz"))
+    return out
+
+
+def _action_params(point, T_world_cam):
+    out = {"position_cam": _r(point), "position_world": None}
+    if T_world_cam is not None:
+        T = np.asarray(T_world_cam, dtype=np.float64)
+        out["position_world"] = _r(T[:3, :3] @ np.asarray(point) + T[:3, 3])
+    return out
+
+
+def function_regions(depth, K, masks, cfg: EstimatorConfig):
+    """Grasping and action regions of the function masks (4.2.2, 4.2.3).
+
+    Returns ``(grasping: list[Region], action: list[Region])``. Action regions are the
+    holes inside ``action_assist`` masks; ``action`` masks are used directly unless
+    their region class has rings in the scene (those holes come from the rings).
+    ``cfg.action_classes`` keeps the classes to assemble (a refined class only).
+    """
+    keep_cls = set(cfg.action_classes)
+    grasping, action = [], []
+    assist_classes = {m.get("region_class") for m in masks if m.get("function") == "action_assist"}
+    for i, m in enumerate(masks):
+        mask = np.asarray(m["mask"], dtype=bool)
+        fn, cls = m.get("function"), m.get("region_class")
+        part, score = m.get("part_id"), float(m.get("score", 1.0))
+        if fn == "grasping":
+            r = surface_region(i, fn, cls, mask, depth, K, cfg.min_region_px, part, score)
+            if r is not None:
+                grasping.append(r)
+        elif fn == "action_assist":
+            if keep_cls and cls is not None and cls not in keep_cls:
+                continue
+            holes = inner_components(mask, cfg.min_region_px)
+            if not holes:
+                continue  # the ring is open (occluded) or unseen: no action region (4.2.2)
+            r = hole_region(
+                i, cls, mask, holes[0], depth, K, cfg.plane_inlier_m, cfg.action_point, part, score
+            )
+            if r is not None:
+                action.append(r)
+        elif fn == "action":
+            if cls is not None and (cls in assist_classes or (keep_cls and cls not in keep_cls)):
+                continue
+            r = surface_region(i, fn, cls, mask, depth, K, cfg.min_region_px, part, score)
+            if r is not None:
+                action.append(r)
+    return grasping, action
+
+
+def _estimate_function(depth, K, masks, cfg, T_world_cam, objects):
+    if not masks:
+        raise UserError("masks: empty scene: no function masks; nothing to estimate in this frame")
+    w = cfg.weights
+    if w.w3 != 0 and objects is None:
+        raise UserError(
+            "weights.w3: object_recog needs object masks (an objects model or --oracle); "
+            "set weights.w3: 0 or give object masks"
+        )
+    grasping, action = function_regions(depth, K, masks, cfg)
+    if not grasping:
+        raise UserError(
+            "masks: no grasping region (none, or all smaller than min_region_px); "
+            "G needs at least one 'grasping' mask"
+        )
+    if not action:
+        raise UserError(
+            "masks: no action region: no action_assist ring encloses a hole and no action mask "
+            f"of classes {sorted(cfg.action_classes) or 'any'}; A needs one"
+        )
+    from scipy.spatial import cKDTree
+
+    trees = [cKDTree(g.edge if len(g.edge) else g.points) for g in grasping]
+    boxes = np.array([[t.mins, t.maxes] for t in trees])  # (G, 2, 3)
+    use_obj = bool(objects) and w.w3 != 0
+    obj_g = [_object_of(g, objects, cfg.same_object_fraction) for g in grasping] if use_obj else None
+    peaks: dict[int, GraspPeak | None] = {}
+    cands = []
+    for j, x in enumerate(action):
+        obj_x = _object_of(x, objects, cfg.same_object_fraction) if use_obj else None
+        x_pts = x.edge if len(x.edge) else x.points
+        # eq. 2 over every grasping region y; the nearest-point search runs nearest
+        # first and stops once a region's best possible score (its bounding boxes'
+        # distance) cannot beat the best so far
+        lb = _box_distances(x_pts, boxes)
+        order = np.argsort(lb, kind="stable") if w.w2 > 0 else np.arange(len(grasping))
+        scores = np.full(len(grasping), -np.inf)
+        best = -np.inf
+        for i in order:
+            y = grasping[i]
+            if w.w2 > 0 and max(w.w1, 0) + w.w2 * (1 - lb[i]) + max(w.w3, 0) < best:
+                break
+            _, _, dist = geometry.nearest_points(x_pts, None, trees[i])
+            same = obj_g is not None and obj_x is not None and obj_g[i] == obj_x
+            scores[i] = geometry.pair_score(x.normal, y.normal, dist, same, w.w1, w.w2, w.w3)
+            best = max(best, scores[i])
+        i = int(np.argmax(scores))
+        if i not in peaks:
+            g = grasping[i]
+            peaks[i] = graspability(depth, K, g.mask, cfg.gripper, cfg.graspability, g.bbox)
+        peak = peaks[i]
+        if peak is None:
+            log.info("action region %d: its grasping region %d has no graspable position", j, i)
+            continue
+        y = grasping[i]
+        part = y.part_id
+        if part is None and obj_g is not None and obj_g[i] is not None:
+            part = objects[obj_g[i]].get("part_id")
+        cands.append(
+            {
+                "G": _grasp_params(peak, y.mask, depth, K, cfg, T_world_cam),
+                "A": _action_params(x.action_point, T_world_cam),
+                "pair_score": round(float(scores[i]), 6),
+                "grasp_confidence": round(float(peak.confidence), 6),
+                "grasping_index": y.index,
+                "action_index": x.index,
+                "part_id": part,
+            }
+        )
+    return cands
+
+
+def _estimate_baseline(depth, K, cfg, T_world_cam, objects):
+    if objects is None:
+        raise UserError(
+            "method baseline: needs object masks (an objects model or --oracle); "
+            "or use method: function"
+        )
+    if not objects:
+        raise UserError("objects: empty scene: no object masks; nothing to estimate in this frame")
+    cands = []
+    for i, o in enumerate(objects):
+        mask = o["mask"]
+        box = bbox_of(mask)
+        if box is None:
+            continue
+        if int((mask[box[0] : box[1], box[2] : box[3]] & (depth[box[0] : box[1], box[2] : box[3]] > 0)).sum()) < cfg.min_region_px:
+            continue
+        # hole detection: the most visible hole inside the part's mask
+        hole = None
+        for hm in inner_components(mask, cfg.min_region_px):
+            hole = hole_region(
+                i, None, mask, hm, depth, K, cfg.plane_inlier_m, cfg.action_point, o.get("part_id")
+            )
+            if hole is not None:
+                break
+        if hole is None:
+            continue
+        peak = graspability(depth, K, mask, cfg.gripper, cfg.graspability, box)
+        if peak is None:
+            continue
+        cands.append(
+            {
+                "G": _grasp_params(peak, mask, depth, K, cfg, T_world_cam),
+                "A": _action_params(hole.action_point, T_world_cam),
+                "pair_score": None,
+                "grasp_confidence": round(float(peak.confidence), 6),
+                "grasping_index": i,
+                "action_index": i,
+                "part_id": o.get("part_id"),
+            }
+        )
+    return cands
+
+
+def estimate(
+    depth_m,
+    K,
+    masks: list[dict],
+    cfg: EstimatorConfig,
+    T_world_cam=None,
+    objects: list[dict] | None = None,
+    scene: int | None = None,
+    frame: int | None = None,
+    mask_source: str = "model",
+) -> dict:
+    """Estimate JSON (CONTRACTS.md "Estimate") for one depth image.
+
+    ``depth_m``: (H, W) float metres (0 = no measurement), or uint16 mm, or uint8
+    eq. 1 image (range ``cfg.depth_u8``). ``K``: 3x3 intrinsics. ``masks``: function
+    masks ``{"category", "function", "region_class", "mask" (H, W) bool, "score",
+    "part_id"}``. ``objects``: object (whole part) masks ``{"mask", "score",
+    "part_id"}`` for object_recog (w3) and the baseline. ``T_world_cam``: 4x4, or None
+    (then the ``*_world`` fields are null and angles are in the camera frame).
+    Candidates: the chosen one first, then by grasp confidence. Bad input raises
+    UserError.
+    """
+    depth = to_metres(depth_m, cfg)
+    K = _check_inputs(depth, K, masks, objects)
+    objects = (
+        [dict(o, mask=np.asarray(o["mask"], dtype=bool)) for o in objects]
+        if objects is not None
+        else None
+    )
+    if cfg.method == "function":
+        cands = _estimate_function(depth, K, masks, cfg, T_world_cam, objects)
+    else:
+        cands = _estimate_baseline(depth, K, cfg, T_world_cam, objects)
+    cands.sort(
+        key=lambda c: (-c["grasp_confidence"], -(c["pair_score"] or 0.0), c["action_index"])
+    )
+    if not cands:
+        log.warning("no graspable candidate in this frame")
+    return {
+        "scene": scene,
+        "frame": frame,
+        "method": cfg.method,
+        "masks": mask_source,
+        "candidates": cands,
+    }

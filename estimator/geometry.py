@@ -1,0 +1,123 @@
+"""Point-cloud geometry for the estimator (paper 4.2.3-4.2.4): planes, normals,
+rays, circle fits, nearest points and the pair score SC (eq. 2).
+
+Camera frame is OpenCV's (x right, y down, z forward), metres.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares plane through ``points`` (n, 3), n >= 3.
+
+    Returns ``(centroid (3,), unit normal (3,))``; the normal is oriented toward the
+    camera (negative z in the camera frame), so it points out of a seen surface.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    c = p.mean(axis=0)
+    q = p - c
+    # the smallest right singular vector of q = the eigenvector of q^T q (3x3) with
+    # the smallest eigenvalue: same plane, far cheaper than an SVD of n points
+    _, vecs = np.linalg.eigh(q.T @ q)
+    n = vecs[:, 0]
+    if n[2] > 0:
+        n = -n
+    return c, n / np.linalg.norm(n)
+
+
+def fit_plane_robust(points: np.ndarray, inlier_m: float, iters: int = 3):
+    """Plane fit refined on the points within ``inlier_m`` of the previous fit.
+
+    Returns ``(centroid, normal, inlier mask (n,) bool)``. Used for a ring whose
+    visible points include some of the bore wall: the top face dominates.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    keep = np.ones(len(p), dtype=bool)
+    c, n = fit_plane(p)
+    for _ in range(iters):
+        d = np.abs((p - c) @ n)
+        new = d <= max(inlier_m, np.percentile(d, 50))
+        if new.sum() < 3 or np.array_equal(new, keep):
+            break
+        keep = new
+        c, n = fit_plane(p[keep])
+    keep = np.abs((p - c) @ n) <= inlier_m
+    if keep.sum() < 3:
+        keep = np.ones(len(p), dtype=bool)
+    return c, n, keep
+
+
+def pixel_rays(us: np.ndarray, vs: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Unnormalised ray directions (n, 3) with z = 1 through continuous image coords."""
+    us = np.asarray(us, dtype=np.float64)
+    vs = np.asarray(vs, dtype=np.float64)
+    return np.stack([(us - K[0, 2]) / K[0, 0], (vs - K[1, 2]) / K[1, 1], np.ones_like(us)], axis=1)
+
+
+def intersect_plane(rays: np.ndarray, c: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Points (n, 3) where camera rays (from the origin) meet the plane (c, n)."""
+    denom = rays @ n
+    denom = np.where(np.abs(denom) < 1e-9, 1e-9, denom)
+    t = (c @ n) / denom
+    return rays * t[:, None]
+
+
+def plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (e1, e2) spanning the plane with normal ``n``."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(n, a)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
+
+
+def fit_circle_2d(xy: np.ndarray) -> tuple[np.ndarray, float]:
+    """Algebraic (Kasa) circle fit to (n, 2) points, n >= 3: returns (centre (2,), radius)."""
+    xy = np.asarray(xy, dtype=np.float64)
+    m = xy.mean(axis=0)
+    q = xy - m  # centred for conditioning
+    A = np.column_stack([2 * q, np.ones(len(q))])
+    b = (q**2).sum(axis=1)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    centre = sol[:2]
+    r = float(np.sqrt(max(sol[2] + centre @ centre, 0.0)))
+    return centre + m, r
+
+
+def fit_circle_3d(points: np.ndarray, c: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, float]:
+    """Circle fit to ``points`` (k, 3) lying in the plane (c, n): centre (3,), radius (m)."""
+    e1, e2 = plane_basis(n)
+    q = np.asarray(points, dtype=np.float64) - c
+    centre2, r = fit_circle_2d(np.column_stack([q @ e1, q @ e2]))
+    return c + centre2[0] * e1 + centre2[1] * e2, r
+
+
+def nearest_points(a: np.ndarray, b: np.ndarray, tree_b=None) -> tuple[np.ndarray, np.ndarray, float]:
+    """Closest pair between point sets ``a`` (n, 3) and ``b`` (m, 3) (scipy cKDTree).
+
+    ``tree_b``: a prebuilt ``cKDTree`` of ``b`` (then ``b`` may be None).
+    Returns ``(a_point, b_point, distance_m)``.
+    """
+    from scipy.spatial import cKDTree
+
+    tree = tree_b if tree_b is not None else cKDTree(b)
+    d, idx = tree.query(a, k=1)
+    i = int(np.argmin(d))
+    return a[i], tree.data[idx[i]], float(d[i])
+
+
+def normal_term(xn: np.ndarray, yn: np.ndarray) -> float:
+    """Eq. 2 first term without its weight: 1 - 2 acos(xn . yn) / pi (1 = parallel)."""
+    cos = float(np.clip(np.dot(xn, yn), -1.0, 1.0))
+    return 1.0 - 2.0 * float(np.arccos(cos)) / np.pi
+
+
+def pair_score(xn, yn, distance_m: float, same_object: bool, w1: float, w2: float, w3: float) -> float:
+    """Eq. 2: SC = w1 (1 - 2 acos(xn.yn)/pi) + w2 (1 - |xp - yp|) + w3 object_recog.
+
+    ``distance_m`` is |xp - yp| in metres (the nearest points of the two regions).
+    """
+    return (
+        w1 * normal_term(xn, yn) + w2 * (1.0 - float(distance_m)) + w3 * (1.0 if same_object else 0.0)
+    )

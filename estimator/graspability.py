@@ -1,0 +1,178 @@
+"""Graspability (Domae et al. 2014) for a parallel-jaw gripper on one region of a depth map.
+
+Domae binarises the depth map at a depth level d (the finger tips' depth), convolves
+the binary map with a contact template (the gap between the pads) and a collision
+template (the two finger footprints), and keeps the positions with contact and
+without collision; a Gaussian then smooths the binary "graspable" map and its peak
+is the grasp. For binary templates the test holds at every level at once:
+
+    (T (*) [depth < d])(p) > 0   <=>   min over T placed at p of depth  <  d,
+
+so one min filter (``cv2.erode``) per template replaces the convolutions at all
+levels (exact, no level quantisation). Position p at jaw angle theta is graspable
+when some tip depth d satisfies
+
+- contact: the region's top inside the gap, z_c = min of the region's depth over
+  the gap, lies at least ``min_insertion_m`` above the tips: z_c + min_ins <= d,
+  and the region covers at least ``min_contact_fraction`` of the gap;
+- no collision: nothing (region or not) lies above the tips in either finger
+  footprint: d <= z_f = min depth over both footprints;
+- the tips go no deeper than ``insertion_depth_m`` below z_c: d = min(z_f, z_c + ins).
+
+Pixels without a measurement (depth 0) collide with nothing. For each orientation the
+region of interest (the region's bounding box plus the gripper's reach) is rotated
+and scaled (one ``warpAffine``) so that the closing direction is the x axis and the
+opening spans ``opening_px`` pixels; the templates are then axis-aligned boxes cut to
+the gripper's extent. The binary map is smoothed with a Gaussian (``sigma_m`` on the
+surface): its value is the weighted share of graspable positions around a pixel, so
+the peak lies in the middle of the widest graspable area — which also prefers jaws
+across a bar (the widest slack between pads). The peak on the region's pixels gives
+the grasp position, jaw angle and confidence in [0, 1].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator.config import Graspability as GraspabilityConfig
+from estimator.config import Gripper
+
+FREE_DEPTH_M = 1.0e3  # stands for "no surface" (no measurement, outside the image)
+
+
+@dataclass
+class GraspPeak:
+    """Peak of the Graspability map.
+
+    ``u``, ``v``: continuous image coordinates of the grasp centre (pixel centre);
+    ``jaw_angle_rad``: angle of the closing direction in the image, from the x axis
+    toward the y axis, in [0, pi); ``confidence``: map value at the peak in [0, 1];
+    ``tip_depth_m``: depth of the finger tips; ``px``: (col, row) pixel index.
+    """
+
+    u: float
+    v: float
+    jaw_angle_rad: float
+    confidence: float
+    tip_depth_m: float
+    px: tuple[int, int]
+
+
+def _odd(x: float) -> int:
+    n = max(1, int(round(x)))
+    return n if n % 2 == 1 else n + 1
+
+
+def _two_fingers(z_f1: np.ndarray, off: int) -> np.ndarray:
+    """out[:, x] = min(z_f1[:, x - off], z_f1[:, x + off]), free outside the image."""
+    import cv2
+
+    w = z_f1.shape[1]
+    p = cv2.copyMakeBorder(z_f1, 0, 0, off, off, cv2.BORDER_CONSTANT, value=FREE_DEPTH_M)
+    return np.minimum(p[:, :w], p[:, 2 * off : 2 * off + w])
+
+
+def graspability(
+    depth_m: np.ndarray,
+    K: np.ndarray,
+    region_mask: np.ndarray,
+    gripper: Gripper,
+    cfg: GraspabilityConfig,
+    bbox: tuple[int, int, int, int] | None = None,
+) -> GraspPeak | None:
+    """Best parallel-jaw grasp on ``region_mask`` (H, W) bool of ``depth_m`` (H, W) metres.
+
+    ``bbox``: (r0, r1, c0, c1) of the region when known (saves a pass over the image).
+    Returns None when no position of the region is graspable.
+    """
+    import cv2
+
+    depth = np.asarray(depth_m, dtype=np.float32)
+    h_img, w_img = depth.shape
+    if bbox is None:
+        x, y, w, h = cv2.boundingRect(region_mask.astype(np.uint8))
+        bbox = (y, y + h, x, x + w)
+    if bbox[1] <= bbox[0] or bbox[3] <= bbox[2]:
+        return None
+    b0, b1, b2, b3 = bbox
+    reg_box = region_mask[b0:b1, b2:b3] & (depth[b0:b1, b2:b3] > 0)
+    zs = depth[b0:b1, b2:b3][reg_box]
+    if len(zs) == 0:
+        return None
+    px_per_m = 0.5 * (K[0, 0] + K[1, 1]) / float(np.median(zs))
+    open_full = gripper.opening_m * px_per_m
+    scale = min(1.0, cfg.opening_px / open_full) if cfg.opening_px > 0 else 1.0
+    ppm = px_per_m * scale  # pixels per metre in the rotated, scaled frame
+
+    open_px = gripper.opening_m * ppm
+    fw_px = _odd(gripper.finger_width_m * ppm)
+    ft_px = _odd(gripper.finger_thickness_m * ppm)
+    gap_px = _odd(open_px)
+    finger_off = int(round(open_px / 2 + ft_px / 2))
+    reach = int(math.ceil(math.hypot(finger_off + ft_px / 2, fw_px / 2) / scale)) + 2
+
+    r0, r1 = max(b0 - reach, 0), min(b1 + reach, h_img)
+    c0, c1 = max(b2 - reach, 0), min(b3 + reach, w_img)
+    d_roi = depth[r0:r1, c0:c1]
+    d_roi = np.where(d_roi > 0, d_roi, FREE_DEPTH_M).astype(np.float32)
+    if cfg.median_px > 1:
+        d_roi = cv2.medianBlur(d_roi, cfg.median_px)  # speckle must not block a finger
+    m_roi = np.zeros(d_roi.shape, bool)
+    m_roi[b0 - r0 : b1 - r0, b2 - c0 : b3 - c0] = reg_box
+    # one warp carries both: region pixels as negative depth
+    signed = np.where(m_roi, -d_roi, d_roi).astype(np.float32)
+    hr, wr = d_roi.shape
+    side = int(math.ceil(math.hypot(hr, wr) * scale)) + 2
+    src_c = np.array([(wr - 1) / 2.0, (hr - 1) / 2.0])
+    dst_c = np.array([(side - 1) / 2.0, (side - 1) / 2.0])
+
+    ins, min_ins = gripper.insertion_depth_m, gripper.min_insertion_m
+    sigma_px = cfg.sigma_m * ppm
+    finger_k = np.ones((fw_px, ft_px), np.uint8)
+    gap_k = np.ones((fw_px, gap_px), np.uint8)
+    flags = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
+    border = cv2.BORDER_CONSTANT
+
+    best: GraspPeak | None = None
+    for j in range(cfg.orientations):
+        theta = math.pi * j / cfg.orientations
+        ct, st = math.cos(theta), math.sin(theta)
+        rot = np.array([[ct, -st], [st, ct]]) / scale
+        # dst -> src: the rotated image's x axis is the jaw direction (ct, st)
+        M = np.hstack([rot, (src_c - rot @ dst_c)[:, None]])
+        s_r = cv2.warpAffine(signed, M, (side, side), flags=flags, borderValue=FREE_DEPTH_M)
+        m_r = s_r < 0
+        if not m_r.any():
+            continue
+        d_r = np.abs(s_r)
+        z_reg = np.where(m_r, d_r, FREE_DEPTH_M).astype(np.float32)
+        z_c = cv2.erode(z_reg, gap_k, borderType=border, borderValue=FREE_DEPTH_M)
+        z_f1 = cv2.erode(d_r, finger_k, borderType=border, borderValue=FREE_DEPTH_M)
+        z_f = _two_fingers(z_f1, finger_off)
+        cover = cv2.boxFilter(m_r.astype(np.float32), -1, (gap_px, fw_px), borderType=border)
+        ok = (z_c + min_ins <= z_f) & (cover >= cfg.min_contact_fraction)
+        g = ok.astype(np.float32)
+        if sigma_px > 0.5:
+            g = cv2.GaussianBlur(g, (0, 0), sigma_px, borderType=border)
+        g = np.where(m_r & ok, g, -1.0)  # G is a graspable position on the region
+        idx = int(np.argmax(g))
+        val = float(g.flat[idx])
+        if val <= 0 or (best is not None and val <= best.confidence):
+            continue
+        yr, xr = divmod(idx, side)
+        sx, sy = M @ np.array([xr, yr, 1.0])
+        col = min(max(int(round(sx)), 0), wr - 1) + c0
+        row = min(max(int(round(sy)), 0), hr - 1) + r0
+        tip = min(float(z_f[yr, xr]), float(z_c[yr, xr]) + ins)
+        best = GraspPeak(
+            u=col + 0.5,
+            v=row + 0.5,
+            jaw_angle_rad=theta,
+            confidence=min(val, 1.0),
+            tip_depth_m=tip,
+            px=(col, row),
+        )
+    return best
