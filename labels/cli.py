@@ -32,6 +32,14 @@ def register(subparsers) -> None:
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
+def _quiet_trimesh() -> None:
+    import logging
+
+    # trimesh logs routine steps ("triangulating faces") at INFO; keep check output to findings
+    if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
+        logging.getLogger("trimesh").setLevel(logging.WARNING)
+
+
 def _load_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--family", default=None, help="part family when the file has no sidecar (connecting_rod, bolt); default: inferred")
     p.add_argument("--tolerance", type=int, default=40, help="max per-channel distance (0-255) of a vertex colour from the palette (default 40)")
@@ -50,6 +58,7 @@ def _check(args) -> int:
     from labels.consistency import check_part
     from labels.partio import load_part
 
+    _quiet_trimesh()
     status = 0
     for file in args.files:
         try:
@@ -83,6 +92,7 @@ def _show(args) -> int:
     from labels.partio import load_part
     from labels.show import render_part_png
 
+    _quiet_trimesh()
     part = load_part(args.file, family=args.family, tolerance=args.tolerance, validate=False)
     out = Path(args.out) if args.out else Path(args.file).with_suffix(".png")
     render_part_png(part, out, size_px=args.size)

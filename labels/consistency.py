@@ -296,16 +296,18 @@ def _adjacency_findings(part, rules: FamilyRules) -> list[Finding]:
         return []
     w = weld(part.mesh.vertices)
     out = []
-    vf = part.vertex_function
-    vr = part.vertex_region
+    # a region's points are the (welded) corners of its faces, so a mesh painted per
+    # vertex, whose boundary vertices are shared, and one with split vertices agree
+    faces = np.asarray(part.mesh.faces)
+    ff, fr = part.face_function, part.face_region
     for fa, fb in rules.adjacent:
         ia = taxonomy.function_id(fa)
-        if not (vf == ia).any():
+        if not (ff == ia).any():
             continue  # the count rules already say what is missing
-        wa = np.unique(w[vf == ia])
+        wa = np.unique(w[faces[ff == ia]])
         for r in part.regions:
-            mine = vr == r.id
-            if r.function != fb or not mine.any():
+            mine = faces[fr == r.id]
+            if r.function != fb or not len(mine):
                 continue
             if len(np.intersect1d(wa, w[mine])) == 0:
                 out.append(Finding("error", "adjacent", f"{fb} region {r.name!r} touches no {fa} region; they must meet"))

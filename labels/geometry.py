@@ -106,51 +106,58 @@ def boundary_loops(faces_welded: np.ndarray) -> list[np.ndarray]:
     return [verts[comp == k] for k in range(ncomp)]
 
 
-def fit_ring_holes(vertices: np.ndarray, faces: np.ndarray, min_loop_vertices: int = 6) -> list[dict]:
-    """Holes through a ring-shaped face set, fitted from the inner loops of its cap.
+def fit_ring_holes(
+    vertices: np.ndarray, faces: np.ndarray, ring: np.ndarray, min_loop_vertices: int = 6
+) -> list[dict]:
+    """Holes through a ring, fitted from the inner boundary loops of the part's flat face.
 
-    ``faces`` are the ring's faces only. The axis is the normal most of the ring's area
-    is parallel to; the cap is the faces facing along it; each cap boundary loop
-    except the outermost is a hole: centre (3,) = the loop's mean moved to
-    mid-thickness, axis (3,), diameter (twice the distance from the axis to the
-    nearest ring vertex) and depth (ring extent along the axis). Returns dicts ``centre, axis, diameter_m, depth_m``, largest first.
+    ``faces`` (F, 3) are the whole part's, ``ring`` (F,) bool marks the ring's faces.
+    The axis is the normal most of the ring's area is parallel to. The faces of the
+    whole part facing along it form the flat face (so a boundary between labels that
+    runs across the ring's face does not matter); in each connected piece of that
+    face every boundary loop but the outermost is a hole, and a hole belongs to the
+    ring when most of the loop's points are corners of the ring's faces. Each hole:
+    centre (3,) = the loop's mean moved to the ring's mid-thickness, axis (3,),
+    diameter = twice the distance from the axis to the nearest ring vertex (the
+    narrowest point of the bore), depth = the ring's extent along the axis.
+    Returns dicts ``centre, axis, diameter_m, depth_m``, largest first.
     """
     v = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
-    if len(faces) == 0:
+    ring = np.asarray(ring, dtype=bool)
+    if not ring.any():
         return []
     normals, areas = face_normals_areas(v, faces)
-    axis = dominant_plane_normal(normals, areas)
+    axis = dominant_plane_normal(normals[ring], areas[ring])
     along = normals @ axis
     cap = along > 0.98
-    if not cap.any():
+    if not (cap & ring).any():
         cap = along < -0.98
     w = weld(v)
-    # representative position of each welded id
     rep = np.zeros((w.max() + 1, 3))
     rep[w] = v
-    loops = boundary_loops(w[faces[cap]])
-    loops = [lp for lp in loops if len(lp) >= min_loop_vertices]
-    if len(loops) < 2:
-        return []
-    diag = [float(np.ptp(rep[lp], axis=0).max()) for lp in loops]
-    outer = int(np.argmax(diag))
-    used = v[np.unique(faces)]
+    ring_points = np.unique(w[faces[ring]])
+    cap_idx = np.flatnonzero(cap)
+    pieces = face_components(v, faces[cap_idx], np.zeros(len(cap_idx), dtype=np.int64))
+    used = v[np.unique(faces[ring])]
     h = used @ axis
     lo, hi = float(h.min()), float(h.max())
     holes = []
-    for k, lp in enumerate(loops):
-        if k == outer:
+    for k in range(int(pieces.max()) + 1 if len(pieces) else 0):
+        loops = [lp for lp in boundary_loops(w[faces[cap_idx[pieces == k]]]) if len(lp) >= min_loop_vertices]
+        if len(loops) < 2:
             continue
-        p = rep[lp]
-        c = p.mean(axis=0)
-        c = c - (c @ axis) * axis + 0.5 * (lo + hi) * axis
-        # the bore is as wide as its narrowest point: the ring vertex nearest the axis
-        # (the cap loop alone would overstate a chamfered or counterbored hole)
-        d = used - c
-        radial = d - (d @ axis)[:, None] * axis
-        r = float(np.linalg.norm(radial, axis=1).min())
-        holes.append({"centre": c, "axis": axis.copy(), "diameter_m": 2.0 * r, "depth_m": hi - lo})
+        diag = [float(np.ptp(rep[lp], axis=0).max()) for lp in loops]
+        outer = int(np.argmax(diag))
+        for i, lp in enumerate(loops):
+            if i == outer or np.isin(lp, ring_points).mean() < 0.5:
+                continue
+            c = rep[lp].mean(axis=0)
+            c = c - (c @ axis) * axis + 0.5 * (lo + hi) * axis
+            d = used - c
+            radial = d - (d @ axis)[:, None] * axis
+            r = float(np.linalg.norm(radial, axis=1).min())
+            holes.append({"centre": c, "axis": axis.copy(), "diameter_m": 2.0 * r, "depth_m": hi - lo})
     holes.sort(key=lambda hd: -hd["diameter_m"])
     return holes
 

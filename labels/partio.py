@@ -241,7 +241,7 @@ def build_part(name: str, mesh, vertex_function: np.ndarray, family: str | None 
     holes_of: dict[int, list[dict]] = {}
     for c in range(ncomp):
         if comp_function[c] == assist_id:
-            holes_of[c] = fit_ring_holes(vertices, faces[comp == c])
+            holes_of[c] = fit_ring_holes(vertices, faces, comp == c)
     classes: dict[int, str | None] = {c: None for c in range(ncomp)}
     fam_def = taxonomy.FAMILIES[fam]
     if fam_def.classes_of("action_assist") == ("big_end", "small_end"):

@@ -343,3 +343,17 @@ def test_a_ring_detached_from_the_bar_is_a_consistency_error(built, tmp_path):
     msgs = [x.message for x in findings if x.level == "error"]
     assert msgs == ["action_assist region 'small_end_ring' touches no grasping region; they must meet"]
     assert "watertight" in [x.rule for x in findings]
+
+
+@pytest.mark.parametrize("name", ["rod_A", "rod_D"])
+def test_a_rod_painted_per_vertex_with_shared_boundary_vertices_reads_right(built, tmp_path, name):
+    # MeshLab-style painting: one vertex per position, boundary vertices take one colour
+    part = built[name]
+    welded = trimesh.Trimesh(part.mesh.vertices, part.mesh.faces, vertex_colors=palette_colors(part.vertex_function), process=True)
+    assert len(welded.vertices) < len(part.mesh.vertices)
+    welded.export(tmp_path / "welded.ply")
+    back = labels.load_part(tmp_path / "welded.ply")
+    assert [f.message for f in labels.check_part(back) if f.level == "error"] == []
+    assert [r.name for r in back.regions] == [r.name for r in part.regions]
+    for r in part.holes:
+        assert back.region(r.name).hole.allclose(r.hole, atol=1e-5)
