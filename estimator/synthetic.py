@@ -154,3 +154,23 @@ def rod_masks(rods, instance, label, hole_of, hole_class, with_holes: bool = Tru
         if mine.any():
             objects.append({"mask": mine, "score": 1.0, "part_id": k})
     return masks, objects
+
+
+def add_block(depth_m, instance, K, centre_xy, size_xy, z_top_m, yaw_rad: float = 0.0):
+    """Draw a flat block's top face (clutter: another part's side, a bin wall) in place.
+
+    ``depth_m``/``instance`` (H, W) as from ``render_rods``; the block is nearer than
+    whatever it covers only where its top is nearer. Its pixels get instance 0.
+    """
+    h, w = depth_m.shape
+    u = np.arange(w)[None, :] + 0.5
+    v = np.arange(h)[:, None] + 0.5
+    X = (u - K[0, 2]) / K[0, 0] * z_top_m
+    Y = (v - K[1, 2]) / K[1, 1] * z_top_m
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    dx, dy = X - centre_xy[0], Y - centre_xy[1]
+    inside = (np.abs(dx * c + dy * s) <= size_xy[0] / 2) & (np.abs(-dx * s + dy * c) <= size_xy[1] / 2)
+    inside &= depth_m > z_top_m
+    depth_m[inside] = z_top_m
+    instance[inside] = 0
+    return inside

@@ -1,0 +1,202 @@
+"""estimator: known answers on analytic depth images of flat rods (camera looking down)."""
+
+import numpy as np
+import pytest
+
+from estimator import synthetic as S
+from estimator.config import EstimatorConfig, load_config
+from estimator.estimate import estimate
+from funcbin import depth as fdepth
+from funcbin.errors import UserError
+from funcbin.io import dumps_json
+
+K = S.camera_K()
+
+
+def _scene(rods):
+    depth, inst, lab, hole_of, hole_cls = S.render_rods(rods, K)
+    masks, objects = S.rod_masks(rods, inst, lab, hole_of, hole_cls)
+    return depth, inst, lab, masks, objects
+
+
+def _pixel(p_cam):
+    u, v = fdepth.project(np.asarray(p_cam, dtype=float)[None], K)[0]
+    return int(v), int(u)
+
+
+def _hole_owner(a, rods):
+    """(rod number, distance m) of the hole centre nearest to A."""
+    d = [min(np.linalg.norm(a - r.big_centre), np.linalg.norm(a - r.small_centre)) for r in rods]
+    return int(np.argmin(d)) + 1, float(min(d))
+
+
+ROD = S.FlatRod(centre_xy=(-0.05, 0.01), yaw_rad=0.3, z_top_m=0.785)
+
+
+def test_flat_rod_A_at_big_hole_centre_and_G_across_the_bar():
+    depth, inst, lab, masks, objects = _scene([ROD])
+    est = estimate(depth, K, masks, EstimatorConfig())
+    assert est["method"] == "function" and len(est["candidates"]) == 1
+    c = est["candidates"][0]
+    a = np.array(c["A"]["position_cam"])
+    # the big hole's centre on the ring's top face, within 1.5 mm
+    assert np.linalg.norm(a - ROD.big_centre) < 1.5e-3
+    g = np.array(c["G"]["position_cam"])
+    assert lab[_pixel(g)] == S.BAR and inst[_pixel(g)] == 1
+    # on the bar between the rings, near its middle (visible bar: 40..90 mm from the big end)
+    along = (g - ROD.big_centre) @ ROD.axis
+    assert 0.05 < along < 0.08
+    # jaws across the bar: 8 orientations put the best within 11.25 deg of perpendicular
+    angle_to_axis = np.degrees(np.arccos(abs(np.cos(c["G"]["jaw_angle_rad"] - ROD.yaw_rad))))
+    assert angle_to_axis > 90 - 11.3
+    # approach straight down onto the face seen from above (camera +z)
+    assert c["grasp_confidence"] > 0.9 and c["grasping_index"] == 0
+
+
+def test_world_frame_outputs_follow_T_world_cam():
+    depth, _, _, masks, _ = _scene([ROD])
+    # camera 0.8 m above the floor looking down: x_w = x_c, y_w = -y_c, z_w = 0.8 - z_c
+    T = np.array([[1.0, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.8], [0, 0, 0, 1]])
+    c = estimate(depth, K, masks, EstimatorConfig(), T_world_cam=T)["candidates"][0]
+    a_w = np.array(c["A"]["position_world"])
+    big = ROD.big_centre
+    assert np.allclose(a_w, [big[0], -big[1], 0.8 - big[2]], atol=1.5e-3)
+    assert np.allclose(c["G"]["approach_world"], [0, 0, -1], atol=1e-3)
+    jaw = np.array(c["G"]["jaw_axis_world"])
+    assert abs(jaw @ [1, 0, 0]) ** 2 + abs(jaw @ [0, 1, 0]) ** 2 == pytest.approx(1, abs=1e-6)
+    # angles: the gripper frame's z is the approach; from the Euler angles back again
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_euler("xyz", c["G"]["angles_rad"]).as_matrix()
+    assert np.allclose(R[:, 2], c["G"]["approach_world"], atol=1e-5)
+    assert np.allclose(R[:, 0], jaw, atol=1e-5)
+
+
+def test_every_class_gives_one_candidate_per_hole_and_small_hole_centre_is_right():
+    depth, _, _, masks, _ = _scene([ROD])
+    est = estimate(depth, K, masks, EstimatorConfig(action_classes=[]))
+    assert len(est["candidates"]) == 2
+    got = sorted(np.linalg.norm(np.array(c["A"]["position_cam"]) - ROD.small_centre) for c in est["candidates"])
+    assert got[0] < 1.5e-3  # one of them at the small hole's centre
+
+
+@pytest.mark.parametrize(
+    "rods",
+    [
+        # side by side, rings touching
+        [S.FlatRod((-0.08, -0.04), 0.0, 0.785), S.FlatRod((-0.08, 0.04), 0.0, 0.785)],
+        # head to tail: each big ring touches the other's small ring
+        [S.FlatRod((-0.08, -0.04), 0.0, 0.785), S.FlatRod((0.04, 0.04), np.pi, 0.785)],
+    ],
+)
+def test_two_touching_rods_pairs_stay_within_one_part(rods):
+    depth, inst, _, masks, _ = _scene(rods)
+    est = estimate(depth, K, masks, EstimatorConfig(action_classes=[]))
+    assert len(est["candidates"]) == 4
+    for c in est["candidates"]:
+        owner, dist = _hole_owner(np.array(c["A"]["position_cam"]), rods)
+        assert dist < 1.5e-3
+        assert inst[_pixel(c["G"]["position_cam"])] == owner == c["part_id"]
+
+
+def test_object_recog_term_separates_a_ring_touching_another_bar():
+    # rod 2's big ring touches rod 1's bar from the side (a T): both bars are next to
+    # that ring with the same normal, so only object_recog (w3) tells them apart
+    r1 = S.FlatRod((-0.10, 0.0), 0.0, 0.785)
+    r2 = S.FlatRod((-0.035, 0.055), np.pi / 2, 0.785)
+    rods = [r1, r2]
+    depth, inst, _, masks, objects = _scene(rods)
+    cfg = load_config(None, weights={"w1": 1.0, "w2": 5.0, "w3": 1.0})
+    est = estimate(depth, K, masks, cfg, objects=objects)
+    assert len(est["candidates"]) == 2
+    for c in est["candidates"]:
+        owner, dist = _hole_owner(np.array(c["A"]["position_cam"]), rods)
+        assert dist < 1.5e-3
+        assert inst[_pixel(c["G"]["position_cam"])] == owner
+        assert c["pair_score"] > 6.9  # normals + distance + same object
+
+
+def test_baseline_grasps_near_a_ring_where_the_function_method_takes_the_bar():
+    # Fig. 7: in a pile the bar of rod 1 lies between two higher parts (blocks 10 mm
+    # above it, 15 mm from its sides) while its rings stick out; rod 2 lies free
+    r1, r2 = S.FlatRod((-0.05, 0.0), 0.0, 0.785), S.FlatRod((0.05, 0.1), 0.0, 0.785)
+    rods = [r1, r2]
+    depth, inst, lab, hole_of, hole_cls = S.render_rods(rods, K)
+    for side in (1, -1):
+        lab[S.add_block(depth, inst, K, (0.015, side * 0.04), (0.05, 0.02), 0.775)] = 0
+    masks, objects = S.rod_masks(rods, inst, lab, hole_of, hole_cls)
+    base = estimate(depth, K, masks, EstimatorConfig(method="baseline"), objects=objects)
+    func = estimate(depth, K, masks, EstimatorConfig(), objects=objects)
+    assert base["method"] == "baseline" and all(c["pair_score"] is None for c in base["candidates"])
+    b1 = next(c for c in base["candidates"] if c["part_id"] == 1)
+    g = np.array(b1["G"]["position_cam"])
+    # the baseline's Graspability peak over the whole of rod 1 is on a ring, by a hole
+    assert lab[_pixel(g)] in (S.BIG_RING, S.SMALL_RING)
+    assert min(
+        np.linalg.norm(g - r1.big_centre) - r1.big_outer_m,
+        np.linalg.norm(g - r1.small_centre) - r1.small_outer_m,
+    ) < 0
+    # the function method grasps only grasping regions, and takes the free rod first
+    assert func["candidates"][0]["part_id"] == 2
+    for c in func["candidates"]:
+        assert lab[_pixel(c["G"]["position_cam"])] == S.BAR
+    # hole detection: the most visible hole of the part
+    a = np.array(b1["A"]["position_cam"])
+    assert np.linalg.norm(a - r1.big_centre) < 1.5e-3
+    with pytest.raises(UserError, match="object masks"):
+        estimate(depth, K, masks, EstimatorConfig(method="baseline"))
+
+
+def test_same_input_same_bytes_and_depth_encodings():
+    depth, _, _, masks, _ = _scene([ROD])
+    cfg = EstimatorConfig()
+    a = dumps_json(estimate(depth, K, masks, cfg))
+    assert a == dumps_json(estimate(depth, K, masks, cfg))
+    # uint16 millimetres and the paper's 8-bit images (eq. 1) give the same hole, within a step
+    mm = estimate(fdepth.m_to_mm(depth), K, masks, cfg)["candidates"][0]
+    assert np.linalg.norm(np.array(mm["A"]["position_cam"]) - ROD.big_centre) < 2e-3
+    cfg8 = load_config(None, depth_u8={"p_min_m": 0.7, "p_max_m": 0.9})
+    u8 = fdepth.encode_u8(depth, 0.7, 0.9)
+    c8 = estimate(u8, K, masks, cfg8)["candidates"][0]
+    a8 = np.array(c8["A"]["position_cam"])
+    step = 0.2 / 255
+    assert np.linalg.norm(a8[:2] - ROD.big_centre[:2]) < 2e-3
+    assert abs(a8[2] - ROD.big_centre[2]) < step
+
+
+def test_an_open_ring_gives_no_action_region():
+    # a rod lying across the big ring breaks it: no hole is enclosed (4.2.2), so the
+    # function method falls back to nothing for that ring and says so
+    depth, _, _, masks, _ = _scene([ROD])
+    ring = next(m for m in masks if m["category"] == "action_assist_big_end")
+    cut = ring["mask"].copy()
+    rows = np.nonzero(cut.any(axis=1))[0]
+    cut[rows[len(rows) // 2] - 2 : rows[len(rows) // 2] + 2, :] = False
+    broken = [dict(m, mask=cut) if m is ring else m for m in masks]
+    with pytest.raises(UserError, match="no action region"):
+        estimate(depth, K, broken, EstimatorConfig())
+
+
+def test_bad_input_is_one_clear_error():
+    depth, _, _, masks, _ = _scene([ROD])
+    small = [dict(m, mask=m["mask"][:240, :320]) for m in masks]
+    with pytest.raises(UserError, match=r"masks\[0\]: mask is 240x320 but the depth image is 480x640"):
+        estimate(depth, K, small, EstimatorConfig())
+    with pytest.raises(UserError, match="no grasping region"):
+        estimate(depth, K, [m for m in masks if m["function"] != "grasping"], EstimatorConfig())
+    with pytest.raises(UserError, match="empty scene"):
+        estimate(depth, K, [], EstimatorConfig())
+    with pytest.raises(UserError, match="empty scene"):
+        estimate(np.zeros_like(depth), K, masks, EstimatorConfig())
+    with pytest.raises(UserError, match="w3"):
+        estimate(depth, K, masks, load_config(None, weights={"w3": 1.0}))
+
+
+def test_config_errors_name_the_key(tmp_path):
+    p = tmp_path / "e.yaml"
+    p.write_text("method: magic\n")
+    with pytest.raises(UserError, match="method"):
+        load_config(p)
+    p.write_text("gripper:\n  opening_mm: 85\n")
+    with pytest.raises(UserError, match="gripper.opening_mm"):
+        load_config(p)
