@@ -357,3 +357,14 @@ def test_a_rod_painted_per_vertex_with_shared_boundary_vertices_reads_right(buil
     assert [r.name for r in back.regions] == [r.name for r in part.regions]
     for r in part.holes:
         assert back.region(r.name).hole.allclose(r.hole, atol=1e-5)
+
+
+def test_any_mesh_plus_sidecar_reads_the_sidecar(built, tmp_path):
+    part = built["rod_B"]
+    trimesh.Trimesh(part.mesh.vertices, part.mesh.faces, process=False).export(tmp_path / "plain.obj")  # no colours
+    shutil.copy(PARTS_DIR / "rod_B.labels.json", tmp_path / "plain.labels.json")
+    back = labels.load_part(tmp_path / "plain.obj")
+    assert back.name == "rod_B" and back.meta == part.meta
+    assert np.array_equal(back.vertex_function, part.vertex_function)
+    assert np.array_equal(back.vertex_region, part.vertex_region)
+    _same_regions(back, part)
