@@ -227,7 +227,6 @@ def make_bolt(spec: BoltSpec = BOLT) -> Part:
     rM, rm = spec.major_diameter_m / 2, spec.minor_diameter_m / 2
     ch = 0.0008  # head chamfer
     prof = [(0.0, 0.0), (rh - ch, 0.0), (rh, ch), (rh, hh - ch / 2), (rh - ch / 2, hh), (rM, hh)]
-    z = hh
     top = hh + spec.shank_length_m
     n_ridges = int(round((spec.shank_length_m - 2 * spec.pitch_m) / spec.pitch_m))
     z = hh + spec.pitch_m  # plain neck under the head

@@ -104,7 +104,7 @@ def read_mesh(path: str | Path):
     return loaded
 
 
-def mesh_vertex_rgb(mesh, path: Path) -> np.ndarray | None:
+def mesh_vertex_rgb(mesh) -> np.ndarray | None:
     """(V, 3) uint8 vertex colours, or None when the mesh has none."""
     visual = mesh.visual
     kind = getattr(visual, "kind", None)
@@ -133,6 +133,8 @@ def load_part(
     make a part unusable (unlabelled vertices, millimetre scale, ...) raise UserError.
     """
     path = Path(path)
+    if not 0 <= int(tolerance) <= 255:
+        raise UserError(f"--tolerance {tolerance}: must be 0..255 (per-channel colour distance)")
     if family is not None and family not in taxonomy.FAMILIES:
         raise UserError(f"--family {family}: unknown family; known: {', '.join(taxonomy.FAMILIES)}")
     mesh = read_mesh(path)
@@ -168,6 +170,8 @@ def _from_sidecar(mesh, path: Path, side: Path) -> Part:
         raise UserError(f"{side}: family {d['family']!r} unknown; known: {', '.join(taxonomy.FAMILIES)}")
     nv = len(mesh.vertices)
     for key in ("vertex_function", "vertex_region"):
+        if not isinstance(d[key], list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in d[key]):
+            raise UserError(f"{side}: {key} must be a list of integers, one per mesh vertex")
         if len(d[key]) != nv:
             raise UserError(
                 f"{side}: {key} has {len(d[key])} entries but {path.name} has {nv} vertices; "
@@ -175,13 +179,15 @@ def _from_sidecar(mesh, path: Path, side: Path) -> Part:
             )
     try:
         regions = [Region.from_dict(r) for r in d["regions"]]
-    except (KeyError, TypeError, ValueError) as e:
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise UserError(f"{side}: bad region entry ({e}); write it with labels.save_part") from None
     for i, r in enumerate(regions):
         if r.id != i:
             raise UserError(f"{side}: regions[{i}] has id {r.id}; ids must be 0..R-1 in order")
         if r.function not in taxonomy.BY_NAME:
             raise UserError(f"{side}: region {r.name!r} has unknown function {r.function!r}; known: {', '.join(taxonomy.BY_NAME)}")
+    if not isinstance(d.get("meta") or {}, dict):
+        raise UserError(f"{side}: meta must be a mapping of plain values")
     vf = np.asarray(d["vertex_function"], dtype=np.int64)
     vr = np.asarray(d["vertex_region"], dtype=np.int64)
     if vf.size and (vf.min() < 0 or vf.max() > max(taxonomy.BY_ID)):
@@ -200,7 +206,7 @@ def _from_sidecar(mesh, path: Path, side: Path) -> Part:
 
 
 def _from_colors(mesh, path: Path, family: str | None, tolerance: int) -> Part:
-    rgb = mesh_vertex_rgb(mesh, path)
+    rgb = mesh_vertex_rgb(mesh)
     if rgb is None:
         raise UserError(
             f"{path}: the mesh has no vertex colours and no sidecar {sidecar_path(path).name}; "

@@ -368,3 +368,20 @@ def test_any_mesh_plus_sidecar_reads_the_sidecar(built, tmp_path):
     assert np.array_equal(back.vertex_function, part.vertex_function)
     assert np.array_equal(back.vertex_region, part.vertex_region)
     _same_regions(back, part)
+
+
+def test_broken_sidecars_are_user_errors(tmp_path):
+    shutil.copy(PARTS_DIR / "rod_A.ply", tmp_path / "r.ply")
+    good = json.loads((PARTS_DIR / "rod_A.labels.json").read_text())
+    cases = [
+        ("{not json", "not a readable labels sidecar"),
+        (json.dumps({**good, "format": "other/9"}), "format is not 'funcbin-part/1'"),
+        (json.dumps({k: v for k, v in good.items() if k != "regions"}), "missing key 'regions'"),
+        (json.dumps({**good, "vertex_region": "abc"}), "vertex_region must be a list of integers"),
+        (json.dumps({**good, "regions": [{"id": 0}]}), "bad region entry"),
+        (json.dumps({**good, "family": "gear"}), "family 'gear' unknown"),
+    ]
+    for text, msg in cases:
+        (tmp_path / "r.labels.json").write_text(text)
+        with pytest.raises(UserError, match=r"r\.labels\.json: " + msg.replace("(", r"\(")):
+            labels.load_part(tmp_path / "r.ply")
