@@ -48,6 +48,10 @@ def test_atomic_write_leaves_nothing_on_error(tmp_path):
     assert list(tmp_path.iterdir()) == []
     io.write_json(target, {"b": 1, "a": [1.5]})
     assert target.read_text() == '{\n "a": [\n  1.5\n ],\n "b": 1\n}\n'
+    # same permissions as a plain open() would give, not mkstemp's 0600
+    plain = tmp_path / "plain.txt"
+    plain.write_text("x")
+    assert target.stat().st_mode & 0o777 == plain.stat().st_mode & 0o777
 
 
 @dataclass
