@@ -73,13 +73,14 @@ class DepthMaskRCNN(torch.nn.Module):
 
     @torch.jit.export
     def predict_batch(self, depths: List[torch.Tensor]) -> List[Dict[str, torch.Tensor]]:  # noqa: UP006
-        images: List[torch.Tensor] = []  # noqa: UP006
-        for d in depths:
-            images.append(self.encode_depth(d))
-        if torch.jit.is_scripting():
-            detections = self.model(images)[1]  # scripted RCNN: (losses, detections)
-        else:
-            detections = self.model(images)
+        with torch.no_grad():  # outputs without autograd history, also for raw torch.jit.load users
+            images: List[torch.Tensor] = []  # noqa: UP006
+            for d in depths:
+                images.append(self.encode_depth(d))
+            if torch.jit.is_scripting():
+                detections = self.model(images)[1]  # scripted RCNN: (losses, detections)
+            else:
+                detections = self.model(images)
         out: List[Dict[str, torch.Tensor]] = []  # noqa: UP006
         for det in detections:
             out.append(

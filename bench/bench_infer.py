@@ -1,0 +1,104 @@
+"""Eager vs TorchScript latency of the exported model, per image (CPU here; GPU if present).
+
+    .venv/bin/python bench/bench_infer.py [--checkpoint CKPT] [--arch resnet18_fpn]
+        [--height 240 --width 320 --min-size 240 --max-size 320] [--runs 10] [--device cpu]
+
+Without --checkpoint a randomly initialised network of --arch is timed (latency does
+not depend on the weights, but on the detections kept: random heads keep about
+box_detections_per_img of them, the worst case for mask pasting). Prints ms/image for
+both and the ratio TorchScript / eager (target <= 1.05).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint")
+    ap.add_argument("--arch", default="resnet18_fpn")
+    ap.add_argument("--family", default="connecting_rod")
+    ap.add_argument("--height", type=int, default=240)
+    ap.add_argument("--width", type=int, default=320)
+    ap.add_argument("--min-size", type=int, default=240)
+    ap.add_argument("--max-size", type=int, default=320)
+    ap.add_argument("--runs", type=int, default=10)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--batch", type=int, default=1, help="images per call")
+    ap.add_argument("--device", default="cuda" if _cuda() else "cpu")
+    ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    args = ap.parse_args()
+
+    import numpy as np
+    import torch
+
+    from funcbin.io import dumps_json
+    from infer.build import eager_from_checkpoint, meta_of
+    from infer.data import synthetic_depths
+    from infer.export import _script
+    from infer.files import quiet_torchscript, read_checkpoint
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.checkpoint:
+        eager, meta = eager_from_checkpoint(read_checkpoint(args.checkpoint), args.checkpoint)
+    else:
+        from infer.module import DepthMaskRCNN
+        from labels import taxonomy
+        from train.model import ModelConfig, build_model
+
+        torch.manual_seed(0)
+        cfg = ModelConfig(arch=args.arch, min_size=args.min_size, max_size=args.max_size)
+        ckpt = {"family": args.family, "model_config": cfg.to_dict(),
+                "input": {"encoding": "depth_u8", "p_min_m": 0.5, "p_max_m": 1.0, "channels": "depth3"}}
+        meta = meta_of(ckpt, "random")
+        eager = DepthMaskRCNN(build_model(cfg, taxonomy.num_classes(args.family)), 0.5, 1.0, "depth3",
+                              dumps_json(meta)).eval()
+    p = meta["input"]
+    eager = eager.to(args.device)
+    scripted = _script(eager)
+    depths = [torch.from_numpy(d).to(args.device)
+              for d in synthetic_depths(args.batch, args.height, args.width, p["p_min_m"], p["p_max_m"])]
+
+    def timed(module) -> list[float]:
+        out = []
+        with torch.inference_mode(), quiet_torchscript():
+            for k in range(args.warmup + args.runs):
+                if args.device.startswith("cuda"):
+                    torch.cuda.synchronize()
+                t = time.perf_counter()
+                dets = module.predict_batch(depths)
+                if args.device.startswith("cuda"):
+                    torch.cuda.synchronize()
+                if k >= args.warmup:
+                    out.append((time.perf_counter() - t) / len(depths))
+        timed.detections = int(np.mean([len(d["scores"]) for d in dets]))
+        return out
+
+    # interleave so drift in machine load hits both alike
+    e1, s1 = timed(eager), timed(scripted)
+    e2, s2 = timed(eager), timed(scripted)
+    e, s = statistics.median(e1 + e2), statistics.median(s1 + s2)
+    dev = torch.cuda.get_device_name() if args.device.startswith("cuda") else f"cpu, {torch.get_num_threads()} threads"
+    print(f"model {meta['model_config']['arch']} min/max size {meta['model_config']['min_size']}/"
+          f"{meta['model_config']['max_size']}, input {args.height}x{args.width}, batch {args.batch}, "
+          f"{timed.detections} detections/image, {dev}, torch {torch.__version__}")
+    print(f"eager       {1000 * e:8.1f} ms/image (median of {len(e1 + e2)})")
+    print(f"torchscript {1000 * s:8.1f} ms/image (median of {len(s1 + s2)})")
+    print(f"ratio torchscript/eager {s / e:.3f} (target <= 1.05)")
+
+
+def _cuda() -> bool:
+    try:
+        import torch
+
+        return torch.cuda.is_available()
+    except ImportError:
+        return False
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,330 @@
+"""infer/: export a small trained model, reload it in a fresh process, predict, evaluate."""
+
+import hashlib
+import json
+import subprocess
+import sys
+import textwrap
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from funcbin.cli import main as cli
+from funcbin.depth import encode_u8, m_to_mm, mm_to_m
+from labels import taxonomy
+
+FAMILY = "connecting_rod"
+P_MIN, P_MAX = 0.5, 1.0
+H, W = 128, 160
+CFG = dict(arch="resnet18_fpn_tiny", min_size=128, max_size=160, rpn_batch_size_per_image=64,
+           box_batch_size_per_image=64)
+
+
+def _scene(i):
+    """Depth (H, W) metres and its function masks: a rod-ish bar and a ring with a hole."""
+    rng = np.random.default_rng([7, i])
+    d = np.full((H, W), 0.9, np.float32)
+    cx, cy = int(rng.integers(50, 110)), int(rng.integers(45, 85))
+    bar = np.zeros((H, W), np.uint8)
+    cv2.rectangle(bar, (cx - 40, cy - 6), (cx + 10, cy + 6), 1, -1)
+    ring = np.zeros((H, W), np.uint8)
+    cv2.circle(ring, (cx + 22, cy), 18, 1, -1)
+    hole = np.zeros((H, W), np.uint8)
+    cv2.circle(hole, (cx + 22, cy), 9, 1, -1)
+    ring &= 1 - hole
+    bar &= 1 - ring - hole
+    d[bar > 0] = 0.8
+    d[ring > 0] = 0.78
+    cat = {c["name"]: c["id"] for c in taxonomy.categories(FAMILY)}
+    masks = [(cat["grasping"], bar), (cat["action_assist_big_end"], ring), (cat["action_big_end"], hole)]
+    return d, masks
+
+
+def _coco(image_ids, scenes, split):
+    from pycocotools import mask as mask_util
+
+    images, anns = [], []
+    for iid, s in zip(image_ids, scenes, strict=True):
+        images.append({"id": iid, "file_name": f"scenes/{s:06d}/f00.depth.png", "width": W, "height": H,
+                       "scene": s, "frame": 0})
+        for cid, m in _scene(s)[1]:
+            rle = mask_util.encode(np.asfortranarray(m))
+            x, y, w, h = cv2.boundingRect(m)
+            rle["counts"] = rle["counts"].decode()
+            anns.append({"id": len(anns) + 1, "image_id": iid, "category_id": cid, "segmentation": rle,
+                         "area": int(m.sum()), "bbox": [x, y, w, h], "iscrowd": 0, "part_id": 1, "region": "r"})
+    return {"images": images, "annotations": anns, "categories": taxonomy.categories(FAMILY)}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """A dataset laid out as CONTRACTS.md says: scenes 1-6 train, 7-8 test (image ids 21, 22)."""
+    root = tmp_path_factory.mktemp("ds")
+    (root / "annotations").mkdir()
+    for s in range(1, 9):
+        (root / "scenes" / f"{s:06d}").mkdir(parents=True)
+        cv2.imwrite(str(root / "scenes" / f"{s:06d}" / "f00.depth.png"), m_to_mm(_scene(s)[0]))
+    splits = {"train": ([1, 2, 3, 4, 5, 6], [1, 2, 3, 4, 5, 6]), "test": ([21, 22], [7, 8])}
+    for split, (ids, scenes) in splits.items():
+        (root / "annotations" / f"functions_{split}.json").write_text(json.dumps(_coco(ids, scenes, split)))
+    (root / "dataset.json").write_text(json.dumps({"format": "funcbin-dataset/1", "categories": taxonomy.categories(FAMILY),
+                                                   "encoding": {"p_min_m": P_MIN, "p_max_m": P_MAX}}))
+    return root
+
+
+def _input(d):
+    return torch.from_numpy(encode_u8(d, P_MIN, P_MAX).astype(np.float32) / 255).expand(3, -1, -1).contiguous()
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """A resnet18_fpn_tiny trained for a few steps, saved in the CONTRACTS.md checkpoint format."""
+    from train.model import ModelConfig, build_model
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(**CFG)
+    model = build_model(cfg, taxonomy.num_classes(FAMILY))
+    # a few small steps: enough to be a trained checkpoint, few enough that the heads
+    # still keep detections above torchvision's 0.05 score floor
+    opt = torch.optim.SGD([p for p in model.parameters() if p.requires_grad], lr=0.002, momentum=0.9)
+    model.train()
+    for step in range(3):
+        images, targets = [], []
+        for s in (step + 1,):
+            d, masks = _scene(s)
+            images.append(_input(d))
+            ms = np.stack([m for _, m in masks])
+            boxes = [[x, y, x + w, y + h] for x, y, w, h in (cv2.boundingRect(m) for m in ms)]
+            targets.append({"boxes": torch.tensor(boxes, dtype=torch.float32),
+                            "labels": torch.tensor([c for c, _ in masks]), "masks": torch.from_numpy(ms)})
+        loss = sum(model(images, targets).values())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    path = tmp_path_factory.mktemp("ckpt") / "last.pt"
+    torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": {}, "epoch": 1,
+                "step": 3, "model_config": cfg.to_dict(), "train_config": {"lr": 0.01, "epochs": 1},
+                "categories": taxonomy.categories(FAMILY), "family": FAMILY,
+                "input": {"encoding": "depth_u8", "p_min_m": P_MIN, "p_max_m": P_MAX, "channels": "depth3"},
+                "metrics": {"segm_AP": 0.01, "loss": float(loss.detach())}}, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def bundle(checkpoint, dataset):
+    out = checkpoint.parent / "export" / "model.pt"
+    assert cli(["export", "--checkpoint", str(checkpoint), "--out", str(out), "--dataset", str(dataset),
+                "--samples", "1"]) == 0
+    return out
+
+
+def test_fallback_encoding_is_eq1_over_255():
+    from infer.module import encode
+
+    d = np.array([[0.0, 0.5, 0.7, 1.0, 1.3, np.nan]], np.float32)
+    got = encode(torch.from_numpy(d), P_MIN, P_MAX, "depth3")
+    assert got.shape == (3, 1, 6)
+    assert np.allclose(got.numpy(), encode_u8(d, P_MIN, P_MAX)[None].astype(np.float32) / 255)
+
+
+def test_model_json_names_taxonomy_categories_and_checkpoint_hash(bundle, checkpoint):
+    meta = json.loads(bundle.with_suffix(".json").read_text())
+    assert meta["categories"] == taxonomy.categories(FAMILY)
+    assert meta["family"] == FAMILY and meta["num_classes"] == taxonomy.num_classes(FAMILY)
+    assert meta["checkpoint"]["sha256"] == hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+    assert meta["input"]["p_min_m"] == P_MIN and meta["input"]["channels"] == "depth3"
+    assert meta["image_size"] == {"min_size": 128, "max_size": 160, "height": H, "width": W}
+    assert meta["train_config"] == {"lr": 0.01, "epochs": 1} and meta["metrics"]["segm_AP"] == 0.01
+    assert meta["parity"]["samples"] == 1 and meta["parity"]["detections"] > 0
+    assert not list(bundle.parent.glob(".*tmp*")), "temporary files left behind"
+
+
+FRESH = """
+import json, sys
+import numpy as np, torch, torchvision
+m = torch.jit.load(sys.argv[1])
+d = np.load(sys.argv[2])
+raw = m(torch.from_numpy(d))
+assert "train" not in sys.modules and "infer" not in sys.modules
+import infer
+batch = infer.load(sys.argv[1])([np.round(d * 1000).astype(np.uint16)] * 2)  # millimetres, batched
+assert "train" not in sys.modules, "loading model.pt imported training code"
+np.savez(sys.argv[3], **{"m_" + k: v.numpy() for k, v in raw.items()},
+         **{"b1_" + k: v for k, v in batch[1].items()})
+print(json.dumps(json.loads(m.meta)["categories"]))
+"""
+
+
+def test_exported_model_in_fresh_process_gives_eager_outputs(bundle, checkpoint, tmp_path):
+    import infer
+
+    d = mm_to_m(m_to_mm(_scene(7)[0]))
+    np.save(tmp_path / "d.npy", d)
+    r = subprocess.run([sys.executable, "-c", textwrap.dedent(FRESH), str(bundle), str(tmp_path / "d.npy"),
+                        str(tmp_path / "o.npz")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(r.stdout) == taxonomy.categories(FAMILY)
+    got = np.load(tmp_path / "o.npz")
+    eager = infer.load(checkpoint)
+    assert eager.kind == "checkpoint"
+    ref = eager(d)
+    assert len(ref["scores"]) > 0
+    for prefix in ("m_", "b1_"):
+        assert np.array_equal(got[prefix + "labels"], ref["labels"]), prefix
+        assert np.allclose(got[prefix + "boxes"], ref["boxes"], atol=1e-3), prefix
+        assert np.allclose(got[prefix + "scores"], ref["scores"], atol=1e-5), prefix
+        assert got[prefix + "masks"].shape == (len(ref["scores"]), H, W)
+        assert np.abs(got[prefix + "masks"] - ref["masks"]).max() < 1e-3, prefix
+
+
+def test_predict_on_dataset_scenes_writes_results_cocoeval_accepts(bundle, dataset, tmp_path):
+    from pycocotools.coco import COCO
+    from pycocotools.cocoeval import COCOeval
+
+    inputs = [str(dataset / f"scenes/{s:06d}/f00.depth.png") for s in (7, 8)]
+    assert cli(["predict", "--model", str(bundle), *inputs, "--out", str(tmp_path / "p"), "--score-threshold", "0"]) == 0
+    results = json.loads((tmp_path / "p" / "results.json").read_text())
+    assert results and {r["image_id"] for r in results} == {21, 22}  # the dataset's ids, not 1..n
+    gt = COCO(str(dataset / "annotations" / "functions_test.json"))
+    ev = COCOeval(gt, gt.loadRes(results), "segm")
+    ev.evaluate()
+    ev.accumulate()
+    images = json.loads((tmp_path / "p" / "images.json").read_text())["images"]
+    assert [im["id"] for im in images] == [21, 22]
+    over = cv2.imread(str(tmp_path / "p" / images[0]["overlay"]))
+    assert over.shape == (H, W, 3)
+    # nothing detected at score >= 2: the overlay is the eq. 1 grey image itself
+    assert cli(["predict", "--model", str(bundle), inputs[0], "--out", str(tmp_path / "q"), "--score-threshold", "2"]) == 0
+    grey = cv2.imread(str(tmp_path / "q" / "overlays" / "000007_f00.overlay.png"))
+    assert np.array_equal(grey[..., 0], encode_u8(mm_to_m(cv2.imread(inputs[0], -1)), P_MIN, P_MAX))
+    assert json.loads((tmp_path / "q" / "results.json").read_text()) == []
+
+
+def test_overlay_paints_masks_in_function_colours():
+    from infer.results import overlay
+
+    d = np.full((50, 60), 0.75, np.float32)
+    m = np.zeros((1, 50, 60), np.float32)
+    m[0, 20:35, 20:35] = 1
+    cats = taxonomy.categories(FAMILY)
+    det = {"boxes": np.array([[20, 20, 35, 35]], np.float32), "labels": np.array([1]), "scores": np.array([0.9]), "masks": m}
+    img = overlay(d, det, cats, P_MIN, P_MAX)
+    grey = encode_u8(d, P_MIN, P_MAX)[0, 0]
+    blue = np.array(taxonomy.BY_NAME["grasping"].color[::-1])  # BGR
+    assert np.allclose(img[30, 30], 0.45 * grey + 0.55 * blue, atol=1)
+    assert np.array_equal(img[45, 5], [grey] * 3)
+
+
+def test_coco_eval_of_ground_truth_is_ap_one_per_category(dataset):
+    from infer.results import coco_eval, table
+
+    gt = json.loads((dataset / "annotations" / "functions_test.json").read_text())
+    perfect = [dict(a, score=1.0) for a in gt["annotations"]]
+    rep = coco_eval(gt, perfect)
+    for iou_type in ("segm", "bbox"):
+        per = rep[iou_type]["per_category"]
+        assert per["grasping"]["AP"] == pytest.approx(1.0) and per["action_big_end"]["AP50"] == pytest.approx(1.0)
+        assert per["action_small_end"]["AP"] is None and per["action_small_end"]["gt"] == 0
+        assert rep[iou_type]["AP"] == pytest.approx(1.0)
+    assert coco_eval(gt, [])["segm"]["per_category"]["grasping"]["AP"] == 0.0
+    assert "action_assist_big_end" in table(rep)
+
+
+def test_evaluate_prints_table_and_writes_json(bundle, dataset, tmp_path, capsys):
+    assert cli(["evaluate", "--model", str(bundle), "--dataset", str(dataset), "--split", "test",
+                "--json", str(tmp_path / "ev.json")]) == 0
+    out = capsys.readouterr().out
+    rep = json.loads((tmp_path / "ev.json").read_text())
+    assert rep["images"] == 2
+    for c in taxonomy.categories(FAMILY):
+        assert c["name"] in out
+        for t in ("segm", "bbox"):
+            ap = rep[t]["per_category"][c["name"]]["AP"]
+            assert ap is None or 0.0 <= ap <= 1.0
+    assert cli(["evaluate", "--model", str(bundle), "--dataset", str(dataset), "--split", "val"]) == 2
+
+
+def _foreign_torchscript(path):
+    from infer.files import quiet_torchscript
+
+    with quiet_torchscript():
+        torch.jit.script(torch.nn.Linear(2, 2)).save(str(path))
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda p: p.write_bytes(np.random.default_rng(0).bytes(2000)),
+        lambda p: torch.save(torch.nn.Linear(2, 2).state_dict(), p),
+        lambda p: torch.save({"model": {}, "epoch": 3}, p),
+        _foreign_torchscript,
+        lambda p: p.write_bytes(b"PK\x03\x04 truncated zip"),
+        None,
+    ],
+    ids=["random-bytes", "state-dict", "not-funcbin-dict", "foreign-torchscript", "broken-zip", "missing"],
+)
+def test_bad_model_file_is_one_line_exit_2(make, tmp_path, dataset, capsys):
+    bad = tmp_path / "bad.pt"
+    if make:
+        make(bad)
+    depth = str(dataset / "scenes/000007/f00.depth.png")
+    for argv in (["predict", "--model", str(bad), depth, "--out", str(tmp_path / "o")],
+                 ["export", "--checkpoint", str(bad), "--out", str(tmp_path / "m.pt")]):
+        capsys.readouterr()
+        assert cli(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and str(bad) in err[0], err
+    assert not (tmp_path / "o").exists() and not (tmp_path / "m.pt").exists()
+
+
+def test_export_writes_nothing_when_parity_fails(checkpoint, monkeypatch, tmp_path, capsys):
+    import infer.export
+    from infer.build import eager_from_checkpoint
+    from infer.files import read_checkpoint
+
+    def other_weights(module):
+        other, _ = eager_from_checkpoint(read_checkpoint(checkpoint), checkpoint)
+        with torch.no_grad():
+            other.model.roi_heads.box_predictor.bbox_pred.bias.add_(3.0)
+        return other
+
+    monkeypatch.setattr(infer.export, "_script", other_weights)
+    out = tmp_path / "model.pt"
+    assert cli(["export", "--checkpoint", str(checkpoint), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "parity check failed" in err[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_compare_detections_tolerates_only_score_floor_stragglers():
+    from infer.export import Tolerance, compare_detections
+
+    m = np.zeros((3, 4, 4), np.float32)
+    m[:, 1:3, 1:3] = 1
+    ref = {"boxes": np.array([[0, 0, 4, 4], [1, 1, 3, 3], [0, 0, 2, 2]], np.float32),
+           "labels": np.array([1, 2, 1]), "scores": np.array([0.9, 0.5, 0.0505], np.float32), "masks": m}
+    tol = Tolerance()
+    assert compare_detections(ref, ref, tol, 0.05)[0] == []
+    drop_floor = {k: v[:2] for k, v in ref.items()}
+    assert compare_detections(ref, drop_floor, tol, 0.05)[0] == []
+    shifted = dict(ref, boxes=ref["boxes"] + np.array([2, 0, 2, 0], np.float32))
+    # both confident detections unmatched, each way; the one at the score floor tolerated
+    assert len(compare_detections(ref, shifted, tol, 0.05)[0]) == 4
+    relabelled = dict(ref, labels=np.array([1, 3, 1]))
+    assert compare_detections(ref, relabelled, tol, 0.05)[0]
+
+
+def test_checkpoint_predictor_batches_like_single_images(checkpoint):
+    import infer
+
+    p = infer.load(checkpoint, batch_size=2)
+    a, b = _scene(7)[0], _scene(8)[0]
+    batch = p([a, b, a])
+    assert len(batch) == 3
+    single = p(b, score_threshold=0.1)
+    assert np.all(single["scores"] >= 0.1)
+    keep = batch[1]["scores"] >= 0.1
+    assert np.array_equal(batch[1]["labels"][keep], single["labels"])
+    assert np.allclose(batch[1]["boxes"][keep], single["boxes"], atol=1e-3)
