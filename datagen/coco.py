@@ -16,31 +16,35 @@ from funcbin import __version__
 from labels import taxonomy
 
 
-def _encode(mask_t: np.ndarray, compressed: bool) -> dict:
-    """RLE of the (H, W) mask whose transpose ``mask_t`` (W, H) bool C-contiguous is given."""
+def _encode(strip: np.ndarray, u0: int, width: int, compressed: bool) -> tuple[dict, int, list[float]]:
+    """RLE, area and bbox of an (H, W) mask that is zero outside columns u0..u0+n-1.
+
+    strip : (n, H) bool, those columns (the transposed mask's rows), C-contiguous, so
+    its flat order is COCO's column-major order. Counts are made for the strip and the
+    zero columns around it added to the first and last runs.
+    """
     from pycocotools import mask as mask_utils
 
-    if compressed:
-        rle = mask_utils.encode(mask_t.view(np.uint8).T)  # (H, W) Fortran view, no copy
-        return {"size": [int(v) for v in rle["size"]], "counts": rle["counts"].decode("ascii")}
-    flat = mask_t.ravel()  # column-major order of the (H, W) mask
+    h = strip.shape[1]
+    flat = strip.ravel()
     change = np.flatnonzero(flat[1:] != flat[:-1]) + 1
-    bounds = np.concatenate([[0], change, [flat.size]])
-    counts = np.diff(bounds).tolist()
+    counts = np.diff(np.concatenate([[0], change, [flat.size]])).tolist()
     if flat[0]:
         counts.insert(0, 0)
-    return {"size": [int(mask_t.shape[1]), int(mask_t.shape[0])], "counts": counts}
-
-
-def _area_bbox(rle: dict) -> tuple[int, list[float]]:
-    from pycocotools import mask as mask_utils
-
-    r = rle
-    if isinstance(rle["counts"], list):
-        r = mask_utils.frPyObjects(rle, *rle["size"])
-    elif isinstance(rle["counts"], str):
-        r = {"size": rle["size"], "counts": rle["counts"].encode("ascii")}
-    return int(mask_utils.area(r)), [float(v) for v in mask_utils.toBbox(r)]
+    counts[0] += u0 * h
+    tail = (width - u0 - strip.shape[0]) * h
+    if tail:
+        if len(counts) % 2:  # odd number of runs: the last one counts zeros
+            counts[-1] += tail
+        else:
+            counts.append(tail)
+    size = [int(h), int(width)]
+    rle = mask_utils.frPyObjects({"size": size, "counts": counts}, h, width)
+    area = int(mask_utils.area(rle))
+    bbox = [float(v) for v in mask_utils.toBbox(rle)]
+    if compressed:
+        return {"size": size, "counts": rle["counts"].decode("ascii")}, area, bbox
+    return {"size": size, "counts": counts}, area, bbox
 
 
 def hole_regions_from_maps(maps: dict, part) -> np.ndarray:
@@ -122,9 +126,11 @@ def frame_records(
     hole_t = np.ascontiguousarray(hole.T)
     hreg_t = np.ascontiguousarray(hole_region.T)
 
+    n_inst = np.bincount(instance.ravel())
+    n_hole_part = np.bincount(hole.ravel())
     if part_ids is None:
-        seen = set(np.unique(instance).tolist()) | set(np.unique(hole).tolist())
-        part_ids = sorted(int(k) for k in seen if k > 0)
+        seen = np.flatnonzero(n_inst[1:]).tolist() + np.flatnonzero(n_hole_part[1:]).tolist()
+        part_ids = sorted({int(k) + 1 for k in seen})
     else:
         part_ids = sorted(int(k) for k in part_ids)
     surface = [r for r in part.regions if not (r.function == "action" and r.hole is not None)]
@@ -133,8 +139,8 @@ def frame_records(
 
     top = max(part_ids, default=0) + 1
     n_inst = np.bincount(instance.ravel(), minlength=top)
-    n_key = np.bincount((instance.astype(np.int64) * 256 + region).ravel(), minlength=top * 256)
-    n_hole = np.bincount((hole.astype(np.int64) * 256 + hole_region).ravel(), minlength=top * 256)
+    n_key = np.bincount((instance.astype(np.int32) * 256 + region).ravel(), minlength=top * 256)
+    n_hole = np.bincount((hole.astype(np.int32) * 256 + hole_region).ravel(), minlength=top * 256)
     min_px = max(int(min_area_px), 1)
 
     fn_anns: list[dict] = []
@@ -142,10 +148,9 @@ def frame_records(
     stats: dict[int, dict] = {}
     next_id = int(first_ann_id)
 
-    def ann(mask_t, category_id, k, name):
+    def ann(mask, category_id, k, name):
         nonlocal next_id
-        rle = _encode(mask_t, compressed)
-        area, bbox = _area_bbox(rle)
+        rle, area, bbox = _encode(*mask, instance.shape[1], compressed)
         a = {
             "id": next_id, "image_id": int(image_id), "category_id": int(category_id),
             "segmentation": rle, "area": area, "bbox": bbox, "iscrowd": 0, "part_id": int(k),
@@ -155,6 +160,22 @@ def frame_records(
         next_id += 1
         return a
 
+    # each part's extent (transposed image), so masks are computed on crops only
+    from scipy.ndimage import find_objects
+
+    inst_box = find_objects(inst_t.astype(np.int32), max_label=top)
+    hole_box = find_objects(hole_t.astype(np.int32), max_label=top)
+
+    def crop_mask(box, *pairs):
+        """(strip of the transposed mask over the box's image columns, first column)."""
+        cols, rows = box
+        strip = np.zeros((cols.stop - cols.start, inst_t.shape[1]), dtype=bool)
+        sel = np.ones((cols.stop - cols.start, rows.stop - rows.start), dtype=bool)
+        for arr, value in pairs:
+            sel &= arr[box] == value
+        strip[:, rows] = sel
+        return strip, cols.start
+
     for k in part_ids:
         st = {"visible_px": int(n_inst[k]), "regions": [], "holes": []}
         stats[k] = st
@@ -162,15 +183,17 @@ def frame_records(
             px = int(n_key[k * 256 + r.id + 1])
             st["regions"].append({"region": r.name, "function": r.function, "category_id": cat[r.id], "visible_px": px})
             if px >= min_px:
-                fn_anns.append(ann((inst_t == k) & (reg_t == r.id + 1), cat[r.id], k, r.name))
+                m = crop_mask(inst_box[k - 1], (inst_t, k), (reg_t, r.id + 1))
+                fn_anns.append(ann(m, cat[r.id], k, r.name))
         for r in holes:
             px = int(n_hole[k * 256 + r.id + 1])
             st["holes"].append({"region": r.name, "category_id": cat[r.id], "visible_px": px})
             if px >= min_px:
-                fn_anns.append(ann((hole_t == k) & (hreg_t == r.id + 1), cat[r.id], k, r.name))
+                m = crop_mask(hole_box[k - 1], (hole_t, k), (hreg_t, r.id + 1))
+                fn_anns.append(ann(m, cat[r.id], k, r.name))
     for k in part_ids:
         if stats[k]["visible_px"] >= min_px:
-            obj_anns.append(ann(inst_t == k, object_category_id, k, None))
+            obj_anns.append(ann(crop_mask(inst_box[k - 1], (inst_t, k)), object_category_id, k, None))
     return fn_anns, obj_anns, stats
 
 

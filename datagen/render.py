@@ -30,21 +30,6 @@ _MISS = 1e30  # embree leaves tfar at ~1e37 where nothing is hit
 _HOLE_EPS_M = 1e-6
 
 
-def _box_mesh(centre: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(8, 3) vertices and (12, 3) outward-wound faces of an axis-aligned box."""
-    signs = np.array(
-        [[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1], [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]],
-        dtype=np.float64,
-    )
-    verts = np.asarray(centre, dtype=np.float64) + signs * np.asarray(half, dtype=np.float64)
-    faces = np.array(
-        [[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4],
-         [1, 2, 6], [1, 6, 5], [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]],
-        dtype=np.int32,
-    )
-    return verts, faces
-
-
 def camera_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
     """(H * W, 3) float64 camera-frame ray directions with z = 1, row-major pixels."""
     K = np.asarray(K, dtype=np.float64)
@@ -69,6 +54,15 @@ def _bbox_of_points(uv: np.ndarray, width: int, height: int) -> tuple[int, int, 
     return u0, v0, u1, v1
 
 
+def _perpendicular_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors completing unit ``a`` (3,) to an orthonormal basis."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = helper - a * float(helper @ a)
+    e1 /= np.sqrt(float(e1 @ e1))
+    e2 = np.array([a[1] * e1[2] - a[2] * e1[1], a[2] * e1[0] - a[0] * e1[2], a[0] * e1[1] - a[1] * e1[0]])
+    return e1, e2
+
+
 class Renderer:
     """Renders depth and exact label maps of piles of one part type in a bin.
 
@@ -78,6 +72,7 @@ class Renderer:
     """
 
     def __init__(self, part, bin_boxes):
+        import embreex.rtcore as rtcore
         import embreex.rtcore_scene as rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
@@ -99,15 +94,16 @@ class Renderer:
         self.holes = [
             r for r in part.regions if r.function == "action" and r.hole is not None
         ]
-        bv, bf = [], []
-        for i, (c, h) in enumerate(bin_boxes):
-            v, f = _box_mesh(c, h)
-            bv.append(v)
-            bf.append(f + 8 * i)
-        self.bin_vertices = np.concatenate(bv) if bv else np.zeros((0, 3))
-        self.bin_faces = np.concatenate(bf).astype(np.int32) if bf else np.zeros((0, 3), np.int32)
+        self.bin_boxes = [
+            (np.asarray(c, dtype=np.float64).reshape(3), np.asarray(h, dtype=np.float64).reshape(3))
+            for c, h in bin_boxes
+        ]
+        if any(np.any(h <= 0) for _, h in self.bin_boxes):
+            raise ValueError("bin boxes need positive half extents")
+        # one Embree device for every scene of this renderer (a device per scene is the default)
+        self._device = rtcore.EmbreeDevice()
         # fixed scene of the part in its own frame, for silhouettes
-        self._part_scene = rtcore_scene.EmbreeScene()
+        self._part_scene = rtcore_scene.EmbreeScene(self._device)
         TriangleMesh(scene=self._part_scene, vertices=self.vertices.astype(np.float32), indices=self.faces)
         self._scene = None
         self._scene_key = None
@@ -118,7 +114,7 @@ class Renderer:
 
     # -- scene -----------------------------------------------------------------
     def set_poses(self, poses: dict[int, np.ndarray]) -> None:
-        """Build the Embree scene for ``poses`` {part id k >= 1: (4, 4) T_world_part}.
+        """Build the Embree scene of the parts at ``poses`` {k >= 1: (4, 4) T_world_part}.
 
         A no-op when the poses equal the last ones, so several views of one pile share it.
         """
@@ -129,38 +125,26 @@ class Renderer:
             return
         if any(k < 1 or k > 65535 for k in ids):
             raise ValueError("part ids must be 1..65535 (0 is the bin/floor)")
-        scene = self._rtcore_scene.EmbreeScene()
-        # global face table: parts' faces (one geometry), then bin faces, then a sentinel
-        # row for "no hit"; geometry g's primID p is row offset[g] + p
-        vw = [self.vertices @ m[:3, :3].T + m[:3, 3] for m in mats]
-        fw = [self.faces + i * len(self.vertices) for i in range(len(ids))]
-        tri_parts = np.concatenate(vw)[np.concatenate(fw)] if ids else np.zeros((0, 3, 3))
-        tri_bin = self.bin_vertices[self.bin_faces] if len(self.bin_faces) else np.zeros((0, 3, 3))
-        offsets = []
+        self._scene = None
+        n_rows = len(ids) * self.n_faces
         if ids:
-            self._TriangleMesh(scene=scene, vertices=np.concatenate(vw).astype(np.float32),
-                               indices=np.concatenate(fw).astype(np.int32))
-            offsets.append(0)
-        if len(self.bin_faces):
-            self._TriangleMesh(scene=scene, vertices=self.bin_vertices.astype(np.float32), indices=self.bin_faces)
-            offsets.append(len(tri_parts))
-        n_rows = len(tri_parts) + len(tri_bin)
-        # index by geomID + 1 (geomID -1 = miss -> the sentinel row)
-        self._geom_offset = np.array([n_rows] + offsets, dtype=np.int64)
-        tri = np.concatenate([tri_parts, tri_bin])
-        self._tri_centroid = tri.mean(axis=1)
-        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        ln = np.linalg.norm(nrm, axis=1, keepdims=True)
-        self._tri_normal = np.where(ln > 0, nrm / np.maximum(ln, 1e-300), 0.0)
-        n_part_rows = len(tri_parts)
+            # all parts in one geometry: primID p is face p % F of the p // F-th part
+            vw = np.concatenate([self.vertices @ m[:3, :3].T + m[:3, 3] for m in mats])
+            fw = np.concatenate([self.faces + i * len(self.vertices) for i in range(len(ids))])
+            self._scene = self._rtcore_scene.EmbreeScene(self._device)
+            self._TriangleMesh(scene=self._scene, vertices=vw.astype(np.float32), indices=fw.astype(np.int32))
+            tri = vw[fw]
+            self._tri_centroid = tri.mean(axis=1)
+            nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            ln = np.linalg.norm(nrm, axis=1, keepdims=True)
+            self._tri_normal = np.where(ln > 0, nrm / np.maximum(ln, 1e-300), 0.0)
+        # label tables indexed by primID; the last row is "no part"
         self._lut_instance = np.zeros(n_rows + 1, dtype=np.uint16)
         self._lut_function = np.zeros(n_rows + 1, dtype=np.uint8)
         self._lut_region = np.zeros(n_rows + 1, dtype=np.uint8)
-        if ids:
-            self._lut_instance[:n_part_rows] = np.repeat(np.asarray(ids, dtype=np.uint16), self.n_faces)
-            self._lut_function[:n_part_rows] = np.tile(self.face_category, len(ids))
-            self._lut_region[:n_part_rows] = np.tile(self.face_region1, len(ids))
-        self._scene = scene
+        self._lut_instance[:n_rows] = np.repeat(np.asarray(ids, dtype=np.uint16), self.n_faces)
+        self._lut_function[:n_rows] = np.tile(self.face_category, len(ids))
+        self._lut_region[:n_rows] = np.tile(self.face_region1, len(ids))
         self._scene_key = key
         self._ids = np.asarray(ids, dtype=np.uint16)
         self._poses = dict(zip(ids, mats, strict=True))
@@ -171,6 +155,53 @@ class Renderer:
             self._rays = camera_rays(K, width, height)
             self._rays_key = key
         return self._rays
+
+    def _render_bin(self, o, a_u, b_v, K, T_cam_world, width, height):
+        """Exact ray casting of the axis-aligned bin boxes, face by face.
+
+        Only the faces turned towards the camera, each only over its image bounding box.
+        Returns depth (H, W) float32 (inf = no hit) and camera-frame normals (H, W, 3).
+        """
+        depth = np.full((height, width), np.inf, dtype=np.float32)
+        normal = np.zeros((height, width, 3), dtype=np.float32)
+        R_cw, t_cw = T_cam_world[:3, :3], T_cam_world[:3, 3]
+        a_u, b_v = a_u.astype(np.float32), b_v.astype(np.float32)
+        for c, h in self.bin_boxes:
+            lo, hi = c - h, c + h
+            for ax in range(3):
+                for side in (-1.0, 1.0):
+                    plane = c[ax] + side * h[ax]
+                    if side * (o[ax] - plane) <= 0:
+                        continue  # the face looks away from the camera
+                    b1, b2 = [i for i in range(3) if i != ax]
+                    corners = np.empty((4, 3))
+                    corners[:, ax] = plane
+                    corners[:, b1] = [lo[b1], hi[b1], hi[b1], lo[b1]]
+                    corners[:, b2] = [lo[b2], lo[b2], hi[b2], hi[b2]]
+                    pc = corners @ R_cw.T + t_cw
+                    if np.all(pc[:, 2] <= 0):
+                        continue
+                    if np.any(pc[:, 2] <= 1e-9):
+                        box = (0, 0, width, height)
+                    else:
+                        uv = pc[:, :2] / pc[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
+                        box = _bbox_of_points(uv, width, height)
+                        if box is None:
+                            continue
+                    u0, v0, u1, v1 = box
+                    # ray direction components are separable: b_v[v] + a_u[u]
+                    bv, au = b_v[v0:v1], a_u[u0:u1]
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        t = (np.float32(plane - o[ax])) / (bv[:, ax, None] + au[None, :, ax])
+                    p1 = np.float32(o[b1]) + t * (bv[:, b1, None] + au[None, :, b1])
+                    p2 = np.float32(o[b2]) + t * (bv[:, b2, None] + au[None, :, b2])
+                    zb = depth[v0:v1, u0:u1]
+                    sel = (t > 0) & (t < zb)
+                    sel &= (p1 >= lo[b1]) & (p1 <= hi[b1])
+                    sel &= (p2 >= lo[b2]) & (p2 <= hi[b2])
+                    zb[sel] = t[sel]
+                    normal[v0:v1, u0:u1][sel] = side * R_cw[:, ax]
+        return depth, normal
 
     # -- render ----------------------------------------------------------------
     def render(self, poses, K, T_world_cam, width: int, height: int) -> dict:
@@ -191,43 +222,72 @@ class Renderer:
         self.set_poses(poses)
         T = np.asarray(T_world_cam, dtype=np.float64).reshape(4, 4)
         R, t = T[:3, :3], T[:3, 3]
-        # world ray directions are separable in u and v: R @ (x_u, y_v, 1)
+        T_cam_world = np.linalg.inv(T)
+        # world ray directions are separable in u and v: R @ (x_u, y_v, 1); with the
+        # camera-frame z = 1 the ray parameter is the depth along the camera axis
         x = (np.arange(width) + 0.5 - K[0, 2]) / K[0, 0]
         y = (np.arange(height) + 0.5 - K[1, 2]) / K[1, 1]
-        a_u = (x[:, None] * R[:, 0]).astype(np.float32)
-        b_v = (y[:, None] * R[:, 1] + R[:, 2]).astype(np.float32)
-        d_world = (b_v[:, None, :] + a_u[None, :, :]).reshape(-1, 3)
-        n = len(d_world)
-        origins = np.empty((n, 3), dtype=np.float32)
-        origins[:] = t.astype(np.float32)
-        out = self._scene.run(origins, d_world, output=1)
-        geom = out["geomID"]
-        tfar = out["tfar"]
-        hit = (geom >= 0) & (tfar < _MISS)
-        depth = np.where(hit, tfar, np.float32(0.0)).astype(np.float32)
-        row = np.where(hit, self._geom_offset[geom + 1] + out["primID"], self._geom_offset[0])
-
-        # per-face camera-frame normals, turned towards the camera: a triangle is flat,
-        # so the sign of n . ray is the same for every ray from the camera centre
-        n_cam = self._tri_normal @ R
-        c_cam = (self._tri_centroid - t) @ R
-        n_cam[np.einsum("ij,ij->i", n_cam, c_cam) > 0] *= -1.0
-        n_cam = np.concatenate([n_cam, np.zeros((1, 3))]).astype(np.float32)
-
+        a_u = x[:, None] * R[:, 0]
+        b_v = y[:, None] * R[:, 1] + R[:, 2]
+        depth, normal = self._render_bin(t, a_u, b_v, K, T_cam_world, width, height)
         shape = (height, width)
+        instance = np.zeros(shape, dtype=np.uint16)
+        function = np.zeros(shape, dtype=np.uint8)
+        region = np.zeros(shape, dtype=np.uint8)
+
+        # parts: Embree rays only over the union of the parts' image bounding boxes
+        cam_vertices = {}
+        boxes = {}
+        for k, T_wp in self._poses.items():
+            T_cp = T_cam_world @ T_wp
+            pc = self.vertices @ T_cp[:3, :3].T + T_cp[:3, 3]
+            cam_vertices[k] = pc
+            if pc[:, 2].max() <= 1e-9:
+                boxes[k] = None
+            elif pc[:, 2].min() <= 1e-9:
+                boxes[k] = (0, 0, width, height)  # straddles the camera plane
+            else:
+                uv = pc[:, :2] / pc[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
+                boxes[k] = _bbox_of_points(uv, width, height)
+        cover = np.zeros(shape, dtype=bool)
+        for box in boxes.values():
+            if box is not None:
+                cover[box[1]:box[3], box[0]:box[2]] = True
+        idx = np.flatnonzero(cover)
+        if self._scene is not None and len(idx):
+            vv, uu = np.divmod(idx, width)
+            dirs = (b_v[vv] + a_u[uu]).astype(np.float32)
+            org = np.empty((len(idx), 3), dtype=np.float32)
+            org[:] = t.astype(np.float32)
+            out = self._scene.run(org, dirs, output=1)
+            prim = out["primID"]
+            tfar = out["tfar"].astype(np.float64)
+            flat_depth = depth.reshape(-1)
+            hit = (prim >= 0) & (tfar < _MISS) & (tfar < flat_depth[idx])
+            px = idx[hit]
+            row = prim[hit]
+            flat_depth[px] = tfar[hit]
+            instance.reshape(-1)[px] = self._lut_instance[row]
+            function.reshape(-1)[px] = self._lut_function[row]
+            region.reshape(-1)[px] = self._lut_region[row]
+            # a triangle is flat: n . ray has one sign for every ray from the camera centre
+            n_cam = self._tri_normal[row] @ R
+            c_cam = (self._tri_centroid[row] - t) @ R
+            n_cam[np.einsum("ij,ij->i", n_cam, c_cam) > 0] *= -1.0
+            normal.reshape(-1, 3)[px] = n_cam
+
         maps = {
-            "depth_m": depth.reshape(shape),
-            "instance": self._lut_instance[row].reshape(shape),
-            "function": self._lut_function[row].reshape(shape),
-            "region": self._lut_region[row].reshape(shape),
-            "normal_cam": n_cam[row].reshape(height, width, 3),
+            "depth_m": np.where(np.isfinite(depth), depth, 0.0).astype(np.float32),
+            "instance": instance,
+            "function": function,
+            "region": region,
+            "normal_cam": normal,
         }
-        T_cam_world = np.linalg.inv(T)
         d_cam = self._camera_rays(K, width, height).reshape(height, width, 3)
         hole, hole_region = self._holes(maps, K, T_cam_world, d_cam)
         maps["hole"] = hole
         maps["hole_region"] = hole_region
-        maps["silhouette_px"] = self._silhouettes(maps, K, T, T_cam_world, d_cam)
+        maps["silhouette_px"] = self._silhouettes(maps, cam_vertices, boxes, T_cam_world, d_cam)
         return maps
 
     def _holes(self, maps, K, T_cam_world, d_cam) -> tuple[np.ndarray, np.ndarray]:
@@ -253,9 +313,7 @@ class Renderer:
                 r = hl.diameter_m / 2
                 half = hl.depth_m / 2
                 # image bbox of both rims (polygon of 32 points, radius inflated to cover the circle)
-                e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-                e1 /= np.linalg.norm(e1)
-                e2 = np.cross(a, e1)
+                e1, e2 = _perpendicular_basis(a)
                 ring = (np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2) * (r / np.cos(np.pi / 32))
                 pts = np.concatenate([c + half * a + ring, c - half * a + ring])
                 if np.any(pts[:, 2] <= 1e-6):
@@ -287,39 +345,29 @@ class Renderer:
                 entry_z[v0:v1, u0:u1][sel] = t_in[sel]
         return hole, hole_region
 
-    def _silhouettes(self, maps, K, T_world_cam, T_cam_world, d_cam) -> dict[int, int]:
+    def _silhouettes(self, maps, cam_vertices, boxes, T_cam_world, d_cam) -> dict[int, int]:
         """Pixels each part would cover alone: its visible pixels plus those of its image
         bbox where a nearer surface was hit before the part's farthest point, re-cast
         against the part alone (in its own frame)."""
-        h, w = maps["depth_m"].shape
         depth = maps["depth_m"]
         instance = maps["instance"]
         visible = np.bincount(instance.ravel(), minlength=int(self._ids.max(initial=0)) + 1)
         out: dict[int, int] = {}
         for k, T_wp in self._poses.items():
-            T_cp = T_cam_world @ T_wp
-            pc = self.vertices @ T_cp[:3, :3].T + T_cp[:3, 3]
             n_vis = int(visible[k])
-            if pc[:, 2].max() <= 1e-6:
-                out[k] = n_vis
-                continue
-            if pc[:, 2].min() <= 1e-6:
-                box = (0, 0, w, h)  # straddles the camera plane: no safe projection
-            else:
-                uv = np.stack([pc[:, 0] / pc[:, 2] * K[0, 0] + K[0, 2], pc[:, 1] / pc[:, 2] * K[1, 1] + K[1, 2]], 1)
-                box = _bbox_of_points(uv, w, h)
+            out[k] = n_vis
+            box = boxes[k]
             if box is None:
-                out[k] = n_vis
                 continue
             u0, v0, u1, v1 = box
             dz = depth[v0:v1, u0:u1]
-            cand = (instance[v0:v1, u0:u1] != k) & (dz > 0) & (dz < pc[:, 2].max())
+            cand = (instance[v0:v1, u0:u1] != k) & (dz > 0) & (dz < cam_vertices[k][:, 2].max())
             if not cand.any():
-                out[k] = n_vis
                 continue
-            T_pc = np.linalg.inv(T_cp)
+            T_pc = np.linalg.inv(T_cam_world @ T_wp)
             dirs = (d_cam[v0:v1, u0:u1][cand] @ T_pc[:3, :3].T).astype(np.float32)
-            org = np.broadcast_to(T_pc[:3, 3].astype(np.float32), dirs.shape)
-            hits = self._part_scene.run(np.ascontiguousarray(org), np.ascontiguousarray(dirs), query="OCCLUDED")
+            org = np.empty(dirs.shape, dtype=np.float32)
+            org[:] = T_pc[:3, 3].astype(np.float32)
+            hits = self._part_scene.run(org, dirs, query="OCCLUDED")
             out[k] = n_vis + int(np.count_nonzero(np.asarray(hits) != -1))
         return out

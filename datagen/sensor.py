@@ -62,23 +62,25 @@ def noise_sigma_m(depth_m: np.ndarray, cfg: SensorConfig) -> np.ndarray:
 def grazing_mask(normal_cam: np.ndarray, K: np.ndarray | None, grazing_deg: float) -> np.ndarray:
     """(H, W) bool: surface seen at more than ``grazing_deg`` from its normal.
 
-    normal_cam : (H, W, 3) unit normals in the camera frame (0 where nothing was hit)
+    normal_cam : (H, W, 3) unit normals in the camera frame (0 where nothing was hit,
+        which never counts as grazing)
     K : (3, 3) intrinsics for the exact per-pixel view rays; None uses the optical axis.
     """
-    n = np.asarray(normal_cam, dtype=np.float64)
+    n = np.asarray(normal_cam, dtype=np.float32)
     h, w = n.shape[:2]
     if K is None:
-        d = np.zeros((1, 1, 3))
-        d[..., 2] = 1.0
+        x = np.zeros(w, np.float32)
+        y = np.zeros(h, np.float32)
     else:
         K = np.asarray(K, dtype=np.float64)
-        u = (np.arange(w) + 0.5 - K[0, 2]) / K[0, 0]
-        v = (np.arange(h) + 0.5 - K[1, 2]) / K[1, 1]
-        d = np.stack(np.broadcast_arrays(u[None, :], v[:, None], np.ones((1, 1))), axis=-1)
-    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    cos = np.abs(np.sum(n * d, axis=-1))
-    has_normal = np.sum(n * n, axis=-1) > 0.25
-    return has_normal & (cos < np.cos(np.deg2rad(grazing_deg)) - 1e-12)
+        x = ((np.arange(w) + 0.5 - K[0, 2]) / K[0, 0]).astype(np.float32)
+        y = ((np.arange(h) + 0.5 - K[1, 2]) / K[1, 1]).astype(np.float32)
+    # |n . d| / |d| with d = (x_u, y_v, 1), all separable in u and v
+    dot = n[..., 0] * x[None, :] + n[..., 1] * y[:, None] + n[..., 2]
+    inv_len = 1.0 / np.sqrt(x[None, :] ** 2 + y[:, None] ** 2 + 1.0)
+    cos = np.abs(dot) * inv_len
+    has_normal = (n[..., 2] != 0) | (n[..., 0] != 0) | (n[..., 1] != 0)
+    return has_normal & (cos < np.float32(np.cos(np.deg2rad(grazing_deg))))
 
 
 def edge_mask(depth_m: np.ndarray, jump_m: float, width_px: int) -> np.ndarray:
@@ -123,11 +125,12 @@ def apply(
     if not cfg.enabled:
         return gt.copy()
     valid = gt > 0
-    z = gt.astype(np.float64)
-    noise = rng.standard_normal(gt.shape) * noise_sigma_m(z, cfg)
-    out = np.where(valid, z + noise, 0.0)
+    sigma = np.float32(cfg.noise_a_m) + np.float32(cfg.noise_b_per_m) * gt * gt
+    noise = rng.standard_normal(gt.shape, dtype=np.float32) * sigma
+    out = np.where(valid, gt + noise, np.float32(0.0))
     if cfg.quant_step_m > 0:
-        out = np.rint(out / cfg.quant_step_m) * cfg.quant_step_m
+        step = np.float64(cfg.quant_step_m)
+        out = (np.rint(out / step) * step).astype(np.float32)
     missing = ~valid | (out <= 0)
     if cfg.grazing_deg < 90:
         missing |= grazing_mask(normal_cam, K, cfg.grazing_deg)

@@ -214,3 +214,22 @@ def test_previews_name_a_folder_that_is_not_a_dataset(tmp_path):
     with pytest.raises(UserError, match="not a funcbin dataset"):
         write_previews(tmp_path, tmp_path / "out", 3)
     assert not (tmp_path / "out").exists()
+
+
+def test_strip_rle_equals_pycocotools_on_the_full_mask():
+    """Masks touching the image corners and edges encode as pycocotools encodes them."""
+    from datagen.coco import _encode
+
+    rng = np.random.default_rng(1)
+    h, w = 7, 9
+    for u0, u1 in ((0, 9), (0, 3), (4, 9), (3, 6), (8, 9)):
+        for _ in range(20):
+            m = np.zeros((h, w), bool)
+            m[:, u0:u1] = rng.random((h, u1 - u0)) < 0.5
+            want = mask_utils.encode(np.asfortranarray(m.astype(np.uint8)))
+            strip = np.ascontiguousarray(m.T[u0:u1])
+            seg, area, bbox = _encode(strip, u0, w, compressed=True)
+            assert seg["counts"] == want["counts"].decode("ascii") and seg["size"] == [h, w]
+            assert area == int(m.sum())
+            seg, _, _ = _encode(strip, u0, w, compressed=False)
+            np.testing.assert_array_equal(mask_utils.decode(mask_utils.frPyObjects(seg, h, w)), m)
