@@ -1,0 +1,227 @@
+"""Where the estimator's inputs come from: a dataset frame (depth, camera, ground
+truth) and masks from a model bundle or the dataset's COCO annotations (oracle).
+
+Everything here reads files written by other stages, per CONTRACTS.md; bad or missing
+files become UserError naming the file.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from funcbin.errors import UserError
+from labels import taxonomy
+
+log = logging.getLogger(__name__)
+
+
+def category_table() -> dict[str, tuple[str, str | None]]:
+    """Category name -> (function, region class), over every family of the taxonomy."""
+    out: dict[str, tuple[str, str | None]] = {}
+    for fam in taxonomy.FAMILIES:
+        for c in taxonomy.categories(fam):
+            out[c["name"]] = (c["function"], c["region_class"])
+    return out
+
+
+def _read_json(path: Path, what: str) -> dict:
+    if not path.is_file():
+        raise UserError(f"{path}: {what} not found; check --dataset (a folder made by `funcbin dataset`)")
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise UserError(f"{path}: not valid JSON ({e.msg}, line {e.lineno}); regenerate it") from None
+
+
+def manifest(dataset: str | Path) -> dict:
+    return _read_json(Path(dataset) / "dataset.json", "dataset manifest")
+
+
+def split_of(man: dict, scene: int, dataset: str | Path) -> str:
+    for name, ids in (man.get("splits") or {}).items():
+        if int(scene) in {int(i) for i in ids}:
+            return name
+    raise UserError(f"{Path(dataset) / 'dataset.json'}: scene {scene} is in no split; pick a scene it lists")
+
+
+def split_frames(dataset: str | Path, split: str) -> list[tuple[int, int]]:
+    """(scene, frame) of every image of ``split``'s COCO file, sorted."""
+    coco = _read_json(Path(dataset) / "annotations" / f"functions_{split}.json", f"split {split!r}")
+    return sorted({(int(im["scene"]), int(im["frame"])) for im in coco["images"]})
+
+
+def _png(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise UserError(f"{path}: missing or not a PNG; regenerate the scene")
+    return img
+
+
+def load_frame(dataset: str | Path, scene: int, frame: int) -> dict:
+    """One frame: ``depth_m``, ``instance``, ``function``, ``region``, ``hole``, ``K``,
+    ``T_world_cam``, ``entry`` (the frame's entry of scene.json) and ``scene_json``.
+
+    Uses ``datagen.io.load_frame`` when the datagen stage provides it; otherwise reads
+    the PNGs and scene.json of CONTRACTS.md directly.
+    """
+    root = Path(dataset)
+    sdir = root / "scenes" / f"{int(scene):06d}"
+    sj = _read_json(sdir / "scene.json", f"scene {scene}")
+    entry = next((f for f in sj.get("frames", []) if int(f["frame"]) == int(frame)), None)
+    if entry is None:
+        have = [int(f["frame"]) for f in sj.get("frames", [])]
+        raise UserError(f"{sdir / 'scene.json'}: no frame {frame}; frames here: {have}")
+    try:
+        from datagen.io import load_frame as _datagen_load
+    except ImportError:
+        _datagen_load = None
+    if _datagen_load is not None:
+        out = dict(_datagen_load(root, int(scene), int(frame)))
+    else:
+        from funcbin.depth import mm_to_m
+
+        base = sdir / f"f{int(frame):02d}"
+        out = {"depth_m": mm_to_m(_png(Path(f"{base}.depth.png")))}
+        for key in ("instance", "function", "region", "hole"):
+            p = Path(f"{base}.{key}.png")
+            out[key] = _png(p) if p.exists() else np.zeros(out["depth_m"].shape, np.uint16)
+        cam = entry["camera"]
+        out["K"] = np.asarray(cam["K"], dtype=np.float64)
+        out["T_world_cam"] = np.asarray(cam["T_world_cam"], dtype=np.float64)
+    out.setdefault("K", np.asarray(entry["camera"]["K"], dtype=np.float64))
+    out.setdefault("T_world_cam", np.asarray(entry["camera"]["T_world_cam"], dtype=np.float64))
+    out["entry"] = entry
+    out["scene_json"] = sj
+    return out
+
+
+class OracleMasks:
+    """Ground-truth masks of dataset frames from ``annotations/{functions,objects}_{split}.json``.
+
+    ``oracle(scene, frame) -> (masks, objects)`` in the estimator's input format; the
+    COCO files are read once per split.
+    """
+
+    def __init__(self, dataset: str | Path):
+        self.root = Path(dataset)
+        self.man = manifest(self.root)
+        self._coco: dict[str, tuple[dict, dict]] = {}
+        self._cats = category_table()
+
+    def _split(self, split: str):
+        if split not in self._coco:
+            d = self.root / "annotations"
+            fn = _read_json(d / f"functions_{split}.json", f"function annotations of split {split!r}")
+            ob = _read_json(d / f"objects_{split}.json", f"object annotations of split {split!r}")
+            index: dict[tuple[int, int], int] = {
+                (int(im["scene"]), int(im["frame"])): int(im["id"]) for im in fn["images"]
+            }
+            oindex = {(int(im["scene"]), int(im["frame"])): int(im["id"]) for im in ob["images"]}
+            by_img: dict[int, list] = {}
+            for a in fn["annotations"]:
+                by_img.setdefault(int(a["image_id"]), []).append(a)
+            oby: dict[int, list] = {}
+            for a in ob["annotations"]:
+                oby.setdefault(int(a["image_id"]), []).append(a)
+            cats = {int(c["id"]): c for c in fn["categories"]}
+            self._coco[split] = (
+                {"index": index, "by": by_img, "cats": cats},
+                {"index": oindex, "by": oby},
+            )
+        return self._coco[split]
+
+    def __call__(self, scene: int, frame: int) -> tuple[list[dict], list[dict]]:
+        from pycocotools import mask as mask_utils
+
+        split = split_of(self.man, scene, self.root)
+        fn, ob = self._split(split)
+        img = fn["index"].get((int(scene), int(frame)))
+        if img is None:
+            raise UserError(
+                f"{self.root / 'annotations' / f'functions_{split}.json'}: no image of scene "
+                f"{scene} frame {frame}; check --scene/--frame"
+            )
+        masks = []
+        for a in sorted(fn["by"].get(img, []), key=lambda a: int(a["id"])):
+            cat = fn["cats"][int(a["category_id"])]
+            name = cat["name"]
+            if name not in self._cats:
+                raise UserError(f"{self.root}: category {name!r} is not in labels/taxonomy.py")
+            function, cls = self._cats[name]
+            masks.append(
+                {
+                    "category": name,
+                    "function": function,
+                    "region_class": cls,
+                    "mask": mask_utils.decode(a["segmentation"]).astype(bool),
+                    "score": 1.0,
+                    "part_id": int(a["part_id"]) if a.get("part_id") is not None else None,
+                }
+            )
+        objects = []
+        oimg = ob["index"].get((int(scene), int(frame)))
+        for a in sorted(ob["by"].get(oimg, []), key=lambda a: int(a["id"])):
+            objects.append(
+                {
+                    "mask": mask_utils.decode(a["segmentation"]).astype(bool),
+                    "score": 1.0,
+                    "part_id": int(a["part_id"]) if a.get("part_id") is not None else None,
+                }
+            )
+        return masks, objects
+
+
+def _categories_of(predictor) -> list[dict]:
+    cats = getattr(predictor, "categories", None)
+    if cats is None:
+        meta = getattr(predictor, "meta", None) or {}
+        cats = meta.get("categories")
+    if not cats:
+        raise UserError("model: its bundle names no categories (model.json); re-export it")
+    return cats
+
+
+def model_masks(predictor, depth_m: np.ndarray, mask_threshold: float, min_score: float) -> list[dict]:
+    """Function masks of a model (``infer.load``): detections -> estimator mask dicts.
+
+    Categories are the bundle's (model.json); the function and region class of a
+    category come from its name in the taxonomy when the bundle does not give them.
+    """
+    det = predictor(depth_m)
+    table = category_table()
+    cats = {int(c["id"]): c for c in _categories_of(predictor)}
+    out = []
+    for lab, score, m in zip(det["labels"], det["scores"], det["masks"], strict=True):
+        if float(score) < min_score:
+            continue
+        c = cats.get(int(lab))
+        if c is None:
+            raise UserError(f"model: label {int(lab)} is not among its categories {sorted(cats)}")
+        fn, cls = table.get(c["name"], (c.get("function"), c.get("region_class")))
+        out.append(
+            {
+                "category": c["name"],
+                "function": c.get("function", fn),
+                "region_class": c.get("region_class", cls),
+                "mask": np.asarray(m) >= mask_threshold,
+                "score": float(score),
+                "part_id": None,
+            }
+        )
+    return out
+
+
+def model_objects(predictor, depth_m: np.ndarray, mask_threshold: float, min_score: float) -> list[dict]:
+    """Object (whole part) masks of an objects model."""
+    det = predictor(depth_m)
+    return [
+        {"mask": np.asarray(m) >= mask_threshold, "score": float(s), "part_id": None}
+        for s, m in zip(det["scores"], det["masks"], strict=True)
+        if float(s) >= min_score
+    ]
