@@ -299,3 +299,53 @@ def test_sensor_config_names_the_bad_key():
                     ({"edge_width_px": -1}, "sensor.edge_width_px"), ({"quant_step_m": 1.0}, "sensor.quant_step_m")):
         with pytest.raises(ValueError, match=key):
             SensorConfig(**kw)
+
+
+def test_bin_walls_match_an_independent_ray_cast(part):
+    """Floor and walls of a bin seen obliquely: depth and normals equal trimesh's ray cast."""
+    from datagen.render import Renderer
+
+    hx, hy, t, hw = 0.2, 0.15, 0.03, 0.1
+    boxes = [
+        (np.array([0.0, 0.0, -0.025]), np.array([hx + t, hy + t, 0.025])),
+        (np.array([-(hx + t / 2), 0.0, hw / 2]), np.array([t / 2, hy + t, hw / 2])),
+        (np.array([hx + t / 2, 0.0, hw / 2]), np.array([t / 2, hy + t, hw / 2])),
+        (np.array([0.0, -(hy + t / 2), hw / 2]), np.array([hx, t / 2, hw / 2])),
+        (np.array([0.0, hy + t / 2, hw / 2]), np.array([hx, t / 2, hw / 2])),
+    ]
+    r = Renderer(part, boxes)
+    a = 0.6  # tilted about x, off to +y: the far wall's inner face and tops are in view
+    T = np.eye(4)
+    T[:3, :3] = np.array([[1, 0, 0], [0, -np.cos(a), np.sin(a)], [0, -np.sin(a), -np.cos(a)]])
+    T[:3, 3] = [0.03, -0.35, 0.45]
+    m = r.render({1: flat_pose(0.0, 0.0)}, K, T, W, H)
+    meshes = []
+    for c, h in boxes:
+        b = trimesh.creation.box(extents=2 * h)
+        b.apply_translation(c)
+        meshes.append(b)
+    rod = part.mesh.copy()
+    rod.apply_transform(flat_pose(0.0, 0.0))
+    scene = trimesh.util.concatenate(meshes + [rod])
+    rng = np.random.default_rng(2)
+    u = rng.integers(0, W, 3000)
+    v = rng.integers(0, H, 3000)
+    d_cam = np.stack([(u + 0.5 - 320) / F_PX, (v + 0.5 - 240) / F_PX, np.ones(len(u))], 1)
+    d = d_cam @ T[:3, :3].T
+    tri = scene.ray.intersects_first(np.tile(T[:3, 3], (len(u), 1)), d)
+    hit = tri >= 0
+    # depth of the first hit along the camera axis, by plane intersection with its face
+    n = scene.face_normals[tri[hit]]
+    p0 = scene.triangles[tri[hit], 0]
+    s = np.einsum("ij,ij->i", n, p0 - T[:3, 3]) / np.einsum("ij,ij->i", n, d[hit])
+    got = m["depth_m"][v, u]
+    assert np.mean(got[~hit] == 0) > 0.99
+    close = np.abs(got[hit] - s) < 1e-5
+    assert np.mean(close) > 0.995  # all but rays grazing an edge
+    n_cam = n @ T[:3, :3]
+    n_cam *= -np.sign(np.einsum("ij,ij->i", n_cam, d_cam[hit]))[:, None]
+    agree = np.all(np.abs(m["normal_cam"][v, u][hit] - n_cam) < 1e-4, axis=1)
+    assert np.mean(agree[close]) > 0.995
+    walls = (tri[hit] >= 12) & (tri[hit] < 60)
+    assert walls.sum() > 100  # the walls are really in view
+    assert np.all(m["instance"][v[hit], u[hit]][tri[hit] < 60] == 0)
