@@ -75,6 +75,38 @@ def _two_fingers(z_f1: np.ndarray, off: int) -> np.ndarray:
     return np.minimum(p[:, :w], p[:, 2 * off : 2 * off + w])
 
 
+def graspable_map(
+    depth_m: np.ndarray,
+    region: np.ndarray,
+    gap_px: int,
+    fw_px: int,
+    ft_px: int,
+    finger_off: int,
+    min_insertion_m: float,
+    min_contact_fraction: float,
+):
+    """Binary graspable map for jaws closing along the image x axis.
+
+    ``depth_m`` (h, w) float32 metres, ``FREE_DEPTH_M`` where nothing is; ``region``
+    (h, w) bool; gap template ``gap_px`` x ``fw_px`` (x, y), finger footprints
+    ``ft_px`` x ``fw_px`` centred ``finger_off`` px left and right of the position.
+    Returns ``(ok (h, w) bool, z_c, z_f)``: z_c the region's top in the gap, z_f the
+    highest surface under either finger (metres).
+    """
+    import cv2
+
+    border = cv2.BORDER_CONSTANT
+    z_reg = np.where(region, depth_m, FREE_DEPTH_M).astype(np.float32)
+    gap_k = np.ones((fw_px, gap_px), np.uint8)
+    finger_k = np.ones((fw_px, ft_px), np.uint8)
+    z_c = cv2.erode(z_reg, gap_k, borderType=border, borderValue=FREE_DEPTH_M)
+    z_f1 = cv2.erode(depth_m, finger_k, borderType=border, borderValue=FREE_DEPTH_M)
+    z_f = _two_fingers(z_f1, finger_off)
+    cover = cv2.boxFilter(region.astype(np.float32), -1, (gap_px, fw_px), borderType=border)
+    ok = (z_c + min_insertion_m <= z_f) & (cover >= min_contact_fraction)
+    return ok, z_c, z_f
+
+
 def graspability(
     depth_m: np.ndarray,
     K: np.ndarray,
@@ -131,8 +163,6 @@ def graspability(
 
     ins, min_ins = gripper.insertion_depth_m, gripper.min_insertion_m
     sigma_px = cfg.sigma_m * ppm
-    finger_k = np.ones((fw_px, ft_px), np.uint8)
-    gap_k = np.ones((fw_px, gap_px), np.uint8)
     flags = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
     border = cv2.BORDER_CONSTANT
 
@@ -147,13 +177,9 @@ def graspability(
         m_r = s_r < 0
         if not m_r.any():
             continue
-        d_r = np.abs(s_r)
-        z_reg = np.where(m_r, d_r, FREE_DEPTH_M).astype(np.float32)
-        z_c = cv2.erode(z_reg, gap_k, borderType=border, borderValue=FREE_DEPTH_M)
-        z_f1 = cv2.erode(d_r, finger_k, borderType=border, borderValue=FREE_DEPTH_M)
-        z_f = _two_fingers(z_f1, finger_off)
-        cover = cv2.boxFilter(m_r.astype(np.float32), -1, (gap_px, fw_px), borderType=border)
-        ok = (z_c + min_ins <= z_f) & (cover >= cfg.min_contact_fraction)
+        ok, z_c, z_f = graspable_map(
+            np.abs(s_r), m_r, gap_px, fw_px, ft_px, finger_off, min_ins, cfg.min_contact_fraction
+        )
         g = ok.astype(np.float32)
         if sigma_px > 0.5:
             g = cv2.GaussianBlur(g, (0, 0), sigma_px, borderType=border)

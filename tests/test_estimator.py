@@ -200,3 +200,48 @@ def test_config_errors_name_the_key(tmp_path):
     p.write_text("gripper:\n  opening_mm: 85\n")
     with pytest.raises(UserError, match="gripper.opening_mm"):
         load_config(p)
+
+
+def test_min_filter_graspability_equals_domae_binarised_levels():
+    # Domae: binarise the depth at a level, convolve (filter2D) with the contact and
+    # collision templates; graspable = contact at some level and no collision there.
+    # The estimator's min filters must give the same map (at every region depth + min
+    # insertion the test changes, so those levels are exhaustive).
+    import cv2
+
+    from estimator.graspability import FREE_DEPTH_M, graspable_map
+
+    rod = S.FlatRod((-0.02, 0.0), 0.4, 0.78)
+    depth, _, lab, _, _ = S.render_rods([rod, S.FlatRod((0.02, 0.07), 2.0, 0.77)], K)
+    rng = np.random.default_rng([6, 0])
+    d = np.round(depth + rng.normal(0, 0.002, depth.shape), 3)[150:330, 250:470]  # mm steps
+    region = (lab == S.BAR)[150:330, 250:470] & (rng.random(d.shape) > 0.05)
+    d = d.astype(np.float32)
+    d[rng.random(d.shape) < 0.02] = FREE_DEPTH_M  # no measurement
+    gap, fw, ft, off, min_ins = 61, 11, 7, 34, 0.004
+    ok, _, _ = graspable_map(d, region, gap, fw, ft, off, min_ins, 0.1)
+
+    gap_k = np.ones((fw, gap), np.float32)
+    fingers_k = np.zeros((fw, 2 * off + ft), np.float32)
+    fingers_k[:, :ft] = fingers_k[:, 2 * off :] = 1
+    cover = cv2.filter2D(region.astype(np.float32), -1, gap_k / gap_k.size, borderType=cv2.BORDER_CONSTANT)
+    ref = np.zeros_like(ok)
+    for level in np.unique(d[region]) + min_ins:
+        contact = cv2.filter2D((region & (d <= level - min_ins + 1e-6)).astype(np.float32), -1, gap_k,
+                               borderType=cv2.BORDER_CONSTANT) > 0.5
+        collide = cv2.filter2D((d < level - 1e-6).astype(np.float32), -1, fingers_k,
+                               borderType=cv2.BORDER_CONSTANT) > 0.5
+        ref |= contact & ~collide
+    ref &= cover >= 0.1 - 1e-6
+    assert ref.sum() > 200  # the bar is graspable somewhere
+    assert np.array_equal(ok, ref)
+
+
+def test_shipped_configs_load():
+    from pathlib import Path
+
+    files = sorted((Path(__file__).parent.parent / "configs" / "estimator").glob("*.yaml"))
+    assert {f.name for f in files} >= {"default.yaml", "paper.yaml", "baseline.yaml"}
+    cfgs = {f.stem: load_config(f) for f in files}
+    assert cfgs["default"] == EstimatorConfig()  # the file spells out the defaults
+    assert cfgs["paper"].weights.w3 == 1.0 and cfgs["baseline"].method == "baseline"

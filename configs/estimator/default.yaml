@@ -1,0 +1,28 @@
+# Estimator (paper 4.2): every key with its default. Lengths in metres, angles in radians.
+method: function          # function (the paper's method) | baseline ("without function", 5.1)
+action_classes: [big_end] # region classes of the action regions to assemble; [] = every class
+action_point: circle_fit  # hole centre: circle_fit (ring's inner circle) | centroid (of the hole's rays)
+weights:                  # eq. 2: SC = w1 normals + w2 (1 - nearest distance in m) + w3 object_recog
+  w1: 1.0
+  w2: 5.0
+  w3: 0.0                 # 1.0 needs object masks (--objects-model or --oracle)
+gripper:                  # Robotiq 2F-85
+  opening_m: 0.085
+  finger_width_m: 0.022
+  finger_thickness_m: 0.010
+  insertion_depth_m: 0.020
+  min_insertion_m: 0.004
+graspability:             # Domae et al. 2014
+  orientations: 8         # jaw angles over [0, pi)
+  sigma_m: 0.008          # Gaussian smoothing on the surface
+  opening_px: 40.0        # the map is computed where the opening spans this many pixels (0 = full res)
+  median_px: 3            # median filter against depth speckle (1 = off)
+  min_contact_fraction: 0.1
+depth_u8:                 # eq. 1 range for depth given as 8-bit images
+  p_min_m: 0.5
+  p_max_m: 1.5
+mask_threshold: 0.5       # model mask probability -> mask
+min_score: 0.5            # model detections below this score are dropped
+min_region_px: 30         # smaller regions (and holes) are ignored
+plane_inlier_m: 0.003     # ring top-face inliers for the hole's plane and circle fit
+same_object_fraction: 0.5 # object_recog: share of a region inside one object mask
