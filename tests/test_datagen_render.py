@@ -3,6 +3,8 @@ camera looking straight down."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -349,3 +351,37 @@ def test_bin_walls_match_an_independent_ray_cast(part):
     walls = (tri[hit] >= 12) & (tri[hit] < 60)
     assert walls.sum() > 100  # the walls are really in view
     assert np.all(m["instance"][v[hit], u[hit]][tri[hit] < 60] == 0)
+
+
+def test_built_in_rod_lying_flat_has_exact_depth_labels_and_hole_disks():
+    """labels/parts/rod_A.ply, the built-in rod: ring top depth, ring category and both
+    hole disks (radius diameter_m * f / z / 2 about the projected hole centre)."""
+    import labels
+    from datagen.render import Renderer
+
+    path = "labels/parts/rod_A.ply"
+    if not os.path.exists(path):
+        pytest.skip("built-in parts not made yet (funcbin parts make)")
+    rod = labels.load_part(path)
+    assert len(rod.holes) == 2
+    lo, hi = rod.mesh.bounds
+    pose = flat_pose(0.01, -0.02, z=-lo[2])
+    m = Renderer(rod, FLOOR).render({3: pose}, K, down_camera(), W, H)
+    top = hi[2] - lo[2]
+    u, v = pixel_centres()
+    for h in rod.holes:
+        z = CAM_Z - top
+        c = pose[:3, :3] @ h.hole.centre + pose[:3, 3]
+        uc, vc = 320 + F_PX * c[0] / z, 240 - F_PX * c[1] / z
+        r_px = h.hole.diameter_m / 2 * F_PX / z
+        dist = np.hypot(u - uc, v - vc)
+        mine = (m["hole"] == 3) & (m["hole_region"] == h.id + 1)
+        assert not np.any(mine & (dist > r_px + 0.5))
+        assert np.all(mine[dist < r_px - 2.0])
+        # just outside the hole: the ring's top face, its action-assist category
+        ring = rod.regions[h.parent]
+        band = (dist > r_px + 2.0) & (dist < r_px + 3.0)
+        assert np.all(m["region"][band] == ring.id + 1)
+        assert np.all(m["function"][band] == taxonomy.category_id(rod.family, ring.function, ring.region_class))
+        np.testing.assert_allclose(m["depth_m"][band], CAM_Z - top, atol=1e-5)
+    assert set(np.unique(m["instance"])) == {0, 3}
