@@ -359,7 +359,7 @@ def test_built_in_rod_lying_flat_has_exact_depth_labels_and_hole_disks():
     import labels
     from datagen.render import Renderer
 
-    path = "labels/parts/rod_A.ply"
+    path = os.path.join(os.path.dirname(__file__), "..", "labels", "parts", "rod_A.ply")
     if not os.path.exists(path):
         pytest.skip("built-in parts not made yet (funcbin parts make)")
     rod = labels.load_part(path)
