@@ -385,3 +385,22 @@ def test_built_in_rod_lying_flat_has_exact_depth_labels_and_hole_disks():
         assert np.all(m["function"][band] == taxonomy.category_id(rod.family, ring.function, ring.region_class))
         np.testing.assert_allclose(m["depth_m"][band], CAM_Z - top, atol=1e-5)
     assert set(np.unique(m["instance"])) == {0, 3}
+
+
+def test_same_poses_and_camera_give_the_same_bytes(part):
+    """Fresh renderers and a renderer that rendered another pile in between agree byte
+    for byte (datasets must be reproducible)."""
+    from datagen.render import Renderer
+
+    a = {1: flat_pose(-0.05, 0.0), 2: flat_pose(0.0, 0.02, z=THICK * 1.5 + 1e-4, yaw=1.0)}
+    b = {4: flat_pose(0.02, -0.03, yaw=0.3)}
+    keys = ("depth_m", "instance", "function", "region", "hole", "hole_region", "normal_cam")
+
+    def digest(m):
+        return [m[k].tobytes() for k in keys] + [sorted(m["silhouette_px"].items())]
+
+    r1, r2 = Renderer(part, FLOOR), Renderer(part, FLOOR)
+    first = digest(r1.render(a, K, down_camera(), W, H))
+    r1.render(b, K, down_camera(), W, H)
+    assert digest(r1.render(a, K, down_camera(), W, H)) == first
+    assert digest(r2.render(a, K, down_camera(), W, H)) == first
