@@ -1,19 +1,21 @@
-"""Exact label rendering of a settled pile by ray casting with Embree (via embreex).
+"""Exact label rendering of a settled pile by ray casting (Embree via embreex).
 
-One ray per pixel through (u + 0.5, v + 0.5) (CONTRACTS.md conventions). Each hit gives
-a triangle (``primID``) and a geometry (``geomID``); the part instance, the function
-category and the region are one array lookup on the triangle index, so the label maps
-are exact from the mesh labels (``Part.face_region``), not inferred from colours.
+One ray per pixel through (u + 0.5, v + 0.5) (CONTRACTS.md conventions), with direction
+``((u + 0.5 - cx) / fx, (v + 0.5 - cy) / fy, 1)`` in the camera frame, not normalised,
+so the ray parameter *is* the depth along the camera axis.
 
-Ray directions are ``((u + 0.5 - cx) / fx, (v + 0.5 - cy) / fy, 1)`` in the camera
-frame, not normalised, so Embree's ray parameter ``tfar`` *is* the depth along the
-camera axis.
+Parts: every part of one pose set goes into one Embree geometry (faces concatenated),
+built once per pose set and reused for every view of it. A hit's ``primID`` gives the
+part instance, the region (``Part.face_region``) and the COCO function category by one
+array lookup, so the label maps are exact from the mesh labels. Rays are cast only over
+the union of the parts' image bounding boxes.
 
-The Embree scene holds every part of one pose set (one geometry, faces concatenated)
-plus the bin boxes; it is built once per pose set and reused for every camera view
-rendered from it. Silhouettes (the pixels a part would cover if nothing occluded it)
-are cast against a second, fixed scene of the part in its own frame, only for the
-pixels of the part's image bounding box that another surface in front might hide.
+Bin: axis-aligned boxes, cast analytically face by face (faces turned towards the
+camera, each over its image bounding box); the nearer of bin and part hit wins.
+
+Silhouettes (the pixels a part would cover if nothing occluded it) are re-cast against
+a fixed scene of the part in its own frame, only for the pixels of the part's box that
+a nearer surface might hide.
 """
 
 from __future__ import annotations
@@ -90,10 +92,8 @@ class Renderer:
             region_cat[r.id] = taxonomy.category_id(part.family, r.function, r.region_class)
         self.face_category = region_cat[face_region]
         self.face_region1 = (face_region + 1).astype(np.uint8)
-        # hole action regions: (region, centre, axis, radius, half depth), part frame
-        self.holes = [
-            r for r in part.regions if r.function == "action" and r.hole is not None
-        ]
+        # hole action regions (no faces; a Hole in the part frame)
+        self.holes = [r for r in part.regions if r.function == "action" and r.hole is not None]
         self.bin_boxes = [
             (np.asarray(c, dtype=np.float64).reshape(3), np.asarray(h, dtype=np.float64).reshape(3))
             for c, h in bin_boxes
