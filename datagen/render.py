@@ -235,9 +235,13 @@ class Renderer:
         function = np.zeros(shape, dtype=np.uint8)
         region = np.zeros(shape, dtype=np.uint8)
 
-        # parts: Embree rays only over the union of the parts' image bounding boxes
+        # parts: Embree rays only over the union of the parts' projected convex hulls
+        # (filled by OpenCV at 1/16 px, then grown by a pixel so the cover is conservative)
+        import cv2
+
         cam_vertices = {}
         boxes = {}
+        cover = np.zeros(shape, dtype=np.uint8)
         for k, T_wp in self._poses.items():
             T_cp = T_cam_world @ T_wp
             pc = self.vertices @ T_cp[:3, :3].T + T_cp[:3, 3]
@@ -246,13 +250,19 @@ class Renderer:
                 boxes[k] = None
             elif pc[:, 2].min() <= 1e-9:
                 boxes[k] = (0, 0, width, height)  # straddles the camera plane
+                cover[:] = 1
             else:
                 uv = pc[:, :2] / pc[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
                 boxes[k] = _bbox_of_points(uv, width, height)
-        cover = np.zeros(shape, dtype=bool)
-        for box in boxes.values():
-            if box is not None:
-                cover[box[1]:box[3], box[0]:box[2]] = True
+                box = boxes[k]
+                if box is None:
+                    continue
+                if np.abs(uv).max() > 8 * max(width, height):  # keep OpenCV's fixed point in range
+                    cover[box[1]:box[3], box[0]:box[2]] = 1
+                else:
+                    hull = cv2.convexHull(uv.astype(np.float32))
+                    cv2.fillConvexPoly(cover, np.rint((hull - 0.5) * 16).astype(np.int32), 1, cv2.LINE_8, 4)
+        cover = cv2.dilate(cover, np.ones((3, 3), np.uint8)).astype(bool)
         idx = np.flatnonzero(cover)
         if self._scene is not None and len(idx):
             vv, uu = np.divmod(idx, width)
