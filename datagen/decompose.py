@@ -106,7 +106,7 @@ def _basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, np.cross(a, e1)
 
 
-def region_hulls(part, sectors: int = 16, simple: bool = True) -> list:
+def region_hulls(part, sectors: int = 16, open_holes: bool = True) -> list:
     """Convex hulls of the part's regions, rings split into ``sectors`` wedges.
 
     A wedge is cut from the ring's triangles with two planes through the hole axis
@@ -144,14 +144,9 @@ def region_hulls(part, sectors: int = 16, simple: bool = True) -> list:
                         break
                 if len(f):
                     pts = v[np.unique(f)]
-                    if simple:
-                        # keep only the cut faces' points: a wedge with few vertices is
-                        # much cheaper for the narrowphase than one following the arc
-                        d0, d1 = (pts - c) @ n0, (pts - c) @ n1
-                        on_cut = (np.abs(d0) < 1e-7) | (np.abs(d1) < 1e-7)
-                        if np.count_nonzero(on_cut) >= 4 and np.linalg.matrix_rank(
-                                pts[on_cut] - pts[on_cut].mean(0), tol=1e-7) == 3:
-                            pts = _open_chord(pts[on_cut], c, region.hole, sectors)
+                    if open_holes:
+                        on_cut = (np.abs((pts - c) @ n0) < 1e-7) | (np.abs((pts - c) @ n1) < 1e-7)
+                        pts = _open_chord(pts, on_cut, c, region.hole, sectors)
                     pieces.append(pts)
         for pts in pieces:
             if len(pts) < 4 or np.linalg.matrix_rank(pts - pts.mean(0), tol=1e-7) < 3:
@@ -162,13 +157,14 @@ def region_hulls(part, sectors: int = 16, simple: bool = True) -> list:
     return hulls
 
 
-def _open_chord(pts: np.ndarray, c: np.ndarray, hole, sectors: int) -> np.ndarray:
-    """Push a wedge's cut-face points nearer the axis than r / cos(pi / sectors) out to it.
+def _open_chord(pts: np.ndarray, on_cut: np.ndarray, c: np.ndarray, hole, sectors: int) -> np.ndarray:
+    """Make a ring wedge's inner face the tangent to the hole at the wedge's middle.
 
-    The wedge's inner face, a chord between its two cut planes, then touches the hole
-    circle only at the wedge's middle: the hulls form a polygon circumscribed about the
-    hole, so the bore stays open (coverage 0) while the ring loses a sliver of its inner
-    wall near each cut (r (1 / cos(pi / sectors) - 1) deep at most).
+    Points nearer the axis than ``r_out = r / cos(pi / sectors)`` are dropped, except
+    those on the two cut planes, which move radially out to ``r_out``. The wedges'
+    hulls then form a polygon circumscribed about the hole, so the bore stays open
+    (coverage 0) while the ring loses a sliver of its inner wall near each cut
+    (``r (1 / cos(pi / sectors) - 1)`` deep at most); the outer side stays exact.
     """
     a = np.asarray(hole.axis, np.float64) / np.linalg.norm(hole.axis)
     r = hole.diameter_m / 2
@@ -177,13 +173,15 @@ def _open_chord(pts: np.ndarray, c: np.ndarray, hole, sectors: int) -> np.ndarra
     radial = rel - along[:, None] * a
     dist = np.linalg.norm(radial, axis=1)
     r_out = r / np.cos(np.pi / sectors)
-    inner = dist < r_out  # on a cut plane every point lies on one radial line
-    if not inner.any() or dist.max() <= r_out + 1e-4:
-        return pts  # a ring too thin to keep a wall behind the pushed chord
-    out = pts.copy()
-    scale = r_out / np.maximum(dist[inner], 1e-12)
-    out[inner] = c + along[inner, None] * a + radial[inner] * scale[:, None]
-    return out
+    near = dist < r_out
+    if not near.any():
+        return pts
+    if dist.max() <= r_out + 1e-4 or np.count_nonzero(~near | on_cut) < 4:
+        return pts  # a ring too thin to keep a wall behind the chord: leave it be
+    moved = pts[near & on_cut]
+    scale = r_out / np.maximum(dist[near & on_cut], 1e-12)
+    moved = c + along[near & on_cut, None] * a + radial[near & on_cut] * scale[:, None]
+    return np.concatenate([pts[~near], moved])
 
 
 def coacd_hulls(part, threshold: float = 0.05) -> list:

@@ -25,15 +25,16 @@ class SimParams:
     """Physics settings; the defaults are the measured ones (docs/datagen.md)."""
 
     time_step_s: float = 1.0 / 240.0
-    solver_iterations: int = 50
+    solver_iterations: int = 30
+    cone_friction: bool = False  # pybullet's cone friction costs ~40 % more per step
     gravity_m_s2: float = 9.81
     collision_margin_m: float = 1e-4
     lateral_friction: float = 0.5
     rolling_friction: float = 0.0
     spinning_friction: float = 0.0
     restitution: float = 0.0
-    linear_damping: float = 0.04
-    angular_damping: float = 0.04
+    linear_damping: float = 0.1
+    angular_damping: float = 0.1
 
     def __post_init__(self):
         if not 0 < self.time_step_s <= 1.0 / 60:
@@ -63,6 +64,11 @@ def load_part_body(
     ``inertia_R`` (3, 3) the principal axes in the part frame (pybullet derives them from
     the shape's box when not given). Pass ``shape_id`` to reuse one collision shape for
     many bodies of the same part (saves parsing the OBJ again). Returns the body id.
+
+    Beware: pybullet's get/resetBasePositionAndOrientation work on the *inertial* frame
+    (``com_m``, ``inertia_R``), not the part frame; ``inertial_frame(com_m, inertia_R)``
+    gives T_part_inertial so T_world_part = T_world_inertial @ inv(T_part_inertial)
+    (``Sim.pose`` / ``Sim.set_pose`` do this). Without ``com_m``/``inertia_R`` the two agree.
     """
     import pybullet as p
 
@@ -101,14 +107,27 @@ def load_part_body(
     return body
 
 
+def inertial_frame(com_m=None, inertia_R=None) -> np.ndarray:
+    """T_part_inertial (4, 4): the body's inertial frame in the part frame."""
+    T = np.eye(4)
+    if inertia_R is not None:
+        T[:3, :3] = inertia_R
+    if com_m is not None:
+        T[:3, 3] = com_m
+    return T
+
+
 def mass_properties(part, density_kg_m3: float = 7800.0) -> dict:
     """Mass, centre of mass, principal inertia and axes of a part mesh (steel by default).
 
     Returns ``{"mass_kg", "com_m" (3,), "inertia_diag_kg_m2" (3,), "inertia_R" (3, 3)}``.
     A mesh that is not watertight falls back to its convex hull's properties.
     """
-    mesh = part.mesh if part.mesh.is_volume else part.mesh.convex_hull
-    mesh = mesh.copy()
+    mesh = part.mesh.copy()
+    mesh.merge_vertices()  # labels duplicate vertices at label boundaries
+    if not mesh.is_volume:
+        log.warning("%s: mesh is not a closed volume; mass properties of its convex hull", part.name)
+        mesh = mesh.convex_hull
     mesh.density = density_kg_m3
     mass = float(mesh.mass)
     com = np.asarray(mesh.center_mass, dtype=np.float64)
@@ -133,6 +152,7 @@ class Sim:
         self.params = params or SimParams()
         self.client = p.connect(p.DIRECT)
         self._shapes: dict[str, int] = {}
+        self._inertial: dict[int, np.ndarray] = {}
         self.reset()
 
     def __enter__(self) -> Sim:
@@ -150,10 +170,12 @@ class Sim:
         p, c = self.p, self.client
         p.resetSimulation(physicsClientId=c)
         self._shapes = {}
+        self._inertial = {}
         p.setPhysicsEngineParameter(
             fixedTimeStep=self.params.time_step_s,
             numSolverIterations=self.params.solver_iterations,
             deterministicOverlappingPairs=1,
+            enableConeFriction=int(self.params.cone_friction),
             numSubSteps=0,
             physicsClientId=c,
         )
@@ -185,15 +207,18 @@ class Sim:
         return self._shapes[key]
 
     def add_part(self, collision_obj_path, mass_props: dict, T_world_part: np.ndarray) -> int:
-        return load_part_body(
+        body = load_part_body(
             self.client, collision_obj_path, mass_props["mass_kg"], T_world_part,
             com_m=mass_props.get("com_m"), inertia_diag_kg_m2=mass_props.get("inertia_diag_kg_m2"),
             inertia_R=mass_props.get("inertia_R"), params=self.params,
             shape_id=self.shape(collision_obj_path),
         )
+        self._inertial[body] = inertial_frame(mass_props.get("com_m"), mass_props.get("inertia_R"))
+        return body
 
     def remove(self, body: int) -> None:
         self.p.removeBody(body, physicsClientId=self.client)
+        self._inertial.pop(body, None)
 
     def step(self, n: int = 1) -> None:
         for _ in range(n):
@@ -237,10 +262,14 @@ class Sim:
         T = np.eye(4)
         T[:3, :3] = quat_to_matrix(q)
         T[:3, 3] = pos
-        return T
+        Ti = self._inertial.get(body)
+        return T if Ti is None else T @ np.linalg.inv(Ti)
 
     def set_pose(self, body: int, T_world_part: np.ndarray) -> None:
         T = np.asarray(T_world_part, dtype=np.float64)
+        Ti = self._inertial.get(body)
+        if Ti is not None:
+            T = T @ Ti
         self.p.resetBasePositionAndOrientation(body, list(map(float, T[:3, 3])),
                                                list(map(float, matrix_to_quat(T[:3, :3]))),
                                                physicsClientId=self.client)
@@ -261,3 +290,91 @@ class Sim:
                     if d > worst:
                         worst, pair = d, (a, b)
         return worst, pair
+
+
+@dataclass
+class SettleParams:
+    """When a pile counts as at rest, and what a pile that never rests is.
+
+    A pile is settled once every part stays below ``lin_tol_m_s`` and ``ang_tol_rad_s``
+    for ``window`` steps. A pile still moving at ``max_steps`` (a rocking pile) is kept
+    when every part moves slower than ``rocking_factor`` times the thresholds (it rocks
+    in place; its poses at the cap are written), otherwise it is drawn again.
+    """
+
+    max_steps: int = 1200
+    lin_tol_m_s: float = 0.01
+    ang_tol_rad_s: float = 0.1
+    window: int = 12
+    check_every: int = 4
+    rocking_factor: float = 5.0
+    pick_max_steps: int = 480
+
+    def __post_init__(self):
+        for k in ("max_steps", "window", "check_every", "pick_max_steps"):
+            if getattr(self, k) < 1:
+                raise ValueError(f"physics.settle.{k}: must be >= 1")
+        for k in ("lin_tol_m_s", "ang_tol_rad_s"):
+            if getattr(self, k) <= 0:
+                raise ValueError(f"physics.settle.{k}: must be > 0")
+        if self.rocking_factor < 1:
+            raise ValueError("physics.settle.rocking_factor: must be >= 1")
+
+
+def settle_or_reason(sim: Sim, bodies, sp: SettleParams, max_steps: int | None = None) -> tuple[int, str | None]:
+    """Settle ``bodies``; returns (steps, None) at rest or (steps, "unsettled")."""
+    steps, ok = sim.settle(bodies, max_steps=max_steps or sp.max_steps, lin_tol_m_s=sp.lin_tol_m_s,
+                           ang_tol_rad_s=sp.ang_tol_rad_s, window=sp.window, check_every=sp.check_every)
+    if ok:
+        return steps, None
+    lin, ang = sim.velocities(bodies)
+    if np.all(lin < sp.rocking_factor * sp.lin_tol_m_s) and np.all(ang < sp.rocking_factor * sp.ang_tol_rad_s):
+        return steps, None
+    return steps, "unsettled"
+
+
+def spawn_clear(sim: Sim, body: int, others, R: np.ndarray, xy: np.ndarray, z0_m: float,
+                gap_m: float, dz_m: float = 0.005, max_raise: int = 400) -> np.ndarray:
+    """Place ``body`` at (xy, z) with rotation R, z the lowest value from ``z0_m`` up (in
+    ``dz_m`` steps) where it is at least ``gap_m`` from every body in ``others``.
+
+    Returns the pose (4, 4). Parts start apart, so no pile starts interpenetrating.
+    """
+    p, c = sim.p, sim.client
+    T = np.eye(4)
+    T[:3, :3] = R
+    for i in range(max_raise):
+        T[:3, 3] = (xy[0], xy[1], z0_m + i * dz_m)
+        sim.set_pose(body, T)
+        if not any(p.getClosestPoints(body, o, gap_m, physicsClientId=c) for o in others):
+            return T.copy()
+    return T.copy()
+
+
+def pile_faults(sim: Sim, bodies, hull_vertices: np.ndarray, inner_size_m, wall_height_m: float,
+                floor_tol_m: float = 0.001, wall_tol_m: float = 0.002,
+                penetration_tol_m: float = 0.002) -> tuple[str | None, dict]:
+    """Why a settled pile must not be written, or None; and the measured figures.
+
+    ``hull_vertices`` (N, 3): the part's convex-hull vertices, part frame. Reasons:
+    ``below_floor`` (a vertex below z = -floor_tol), ``left_bin`` (a vertex outside the
+    inner walls by more than wall_tol, or a part wholly above the wall top),
+    ``interpenetration`` (two parts overlap deeper than penetration_tol).
+    """
+    hx, hy = inner_size_m[0] / 2 + wall_tol_m, inner_size_m[1] / 2 + wall_tol_m
+    min_z, max_out = np.inf, 0.0
+    reason = None
+    for b in bodies:
+        T = sim.pose(b)
+        v = hull_vertices @ T[:3, :3].T + T[:3, 3]
+        min_z = min(min_z, float(v[:, 2].min()))
+        out = max(float(np.abs(v[:, 0]).max() - hx), float(np.abs(v[:, 1]).max() - hy), 0.0)
+        max_out = max(max_out, out)
+        if reason is None and v[:, 2].min() < -floor_tol_m:
+            reason = "below_floor"
+        if reason is None and (out > 0 or v[:, 2].min() > wall_height_m):
+            reason = "left_bin"
+    pen, _ = sim.max_penetration(bodies)
+    if reason is None and pen > penetration_tol_m:
+        reason = "interpenetration"
+    return reason, {"min_z_m": min_z, "max_outside_m": max_out, "max_penetration_m": pen}
