@@ -12,3 +12,34 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+# -- shared datasets (datagen) ----------------------------------------------------------
+TINY_DATASET_CONFIG = {
+    "scenes": 4,
+    "seed": 7,
+    "parts_per_scene": [3, 5],
+    "views_per_pile": 2,
+    "picking_steps": 1,
+    "splits": {"train": 0.5, "val": 0.25, "test": 0.25},
+    "min_visible_px": 20,
+    "camera": {"width": 160, "height": 120, "fx": 153.75, "fy": 153.75},
+}
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """A finished dataset folder (4 scenes of rods A-D, 3-5 rods each, 4 frames a scene,
+    160x120 depth, splits train/val/test 2/1/1 scenes), made once per test session.
+
+    Read it with ``datagen.io.load_frame(path, scene, frame)`` and the COCO files under
+    ``path / "annotations"``; do not modify it (copy it first).
+    """
+    from datagen.config import load_config
+    from datagen.pipeline import generate
+
+    root = tmp_path_factory.mktemp("tiny_dataset")
+    cfg = load_config(None, {**TINY_DATASET_CONFIG, "physics": {"cache_dir": str(root / "cache")}})
+    out = root / "dataset"
+    generate(cfg, out, workers=1, progress=False)
+    return out

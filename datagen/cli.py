@@ -1,0 +1,112 @@
+"""``funcbin dataset``: generate, merge, preview and audit bin-scene datasets.
+
+Nothing heavy is imported at module level; handlers import what they need.
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "dataset",
+        help="generate a bin-scene depth dataset (or: merge, preview, audit)",
+        description="funcbin dataset --config C --out D [--scenes N] [--workers W] [--shard K/N] [--resume]; "
+                    "or funcbin dataset merge|preview|audit ...",
+    )
+    p.add_argument("--config", default=None, help="dataset YAML (default: built-in defaults)")
+    p.add_argument("--out", default=None, help="output folder")
+    p.add_argument("--scenes", type=int, default=None, help="number of scenes (overrides the config)")
+    p.add_argument("--seed", type=int, default=None, help="base seed (overrides the config)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--shard", default=None, metavar="K/N",
+                   help="generate scenes i with i %% N == K (default: from SLURM_ARRAY_TASK_ID/"
+                        "SLURM_ARRAY_TASK_COUNT or JOB_COMPLETION_INDEX/FUNCBIN_SHARD_COUNT, else 0/1)")
+    p.add_argument("--resume", action="store_true", help="keep the finished scenes of --out, make the rest")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_generate)
+    sub = p.add_subparsers(dest="dataset_command", metavar="ACTION")
+
+    m = sub.add_parser("merge", help="join shard folders of one config into OUT and write its COCO files")
+    m.add_argument("merge_out", metavar="OUT")
+    m.add_argument("shards", nargs="+", metavar="SHARD_DIR")
+    m.set_defaults(func=_merge)
+
+    v = sub.add_parser("preview", help="write overlays (function colours over depth, outlines) of a dataset")
+    v.add_argument("dataset", metavar="D")
+    v.add_argument("--out", dest="preview_out", default=None, help="folder (default: D/preview)")
+    v.add_argument("-n", type=int, default=8, help="frames (default 8)")
+    v.set_defaults(func=_preview)
+
+    a = sub.add_parser("audit", help="re-check every scene: floor, bin, interpenetration, re-draw rate")
+    a.add_argument("dataset", metavar="D")
+    a.add_argument("--json", dest="json_out", default=None, help="also write the report as JSON here")
+    a.set_defaults(func=_audit)
+
+
+def _generate(args) -> int:
+    from funcbin.errors import UserError
+
+    if args.out is None:
+        raise UserError("dataset: --out is required (the folder to write the dataset to)")
+    if args.workers < 1:
+        raise UserError(f"--workers {args.workers}: must be >= 1")
+    from datagen.config import load_config
+    from datagen.pipeline import generate, parse_shard
+
+    overrides = {}
+    if args.scenes is not None:
+        if args.scenes < 0:
+            raise UserError(f"--scenes {args.scenes}: must be >= 0")
+        overrides["scenes"] = args.scenes
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    shard = parse_shard(args.shard)
+    cfg = load_config(args.config, overrides)
+    s = generate(cfg, args.out, workers=args.workers, shard=shard, resume=args.resume,
+                 source=args.config or "config", progress=not args.no_progress)
+    t = s["times"]
+    fps = s["frames"] / s["elapsed_s"] if s["elapsed_s"] > 0 else 0.0
+    red = ", ".join(f"{k} {v}" for k, v in sorted(s["redraws"].items())) or "none"
+    print(f"{args.out}: {s['written']} scenes written ({s['skipped']} already there), {s['frames']} frames "
+          f"in {s['elapsed_s']:.1f} s ({fps:.2f} frames/s); re-draws: {red}; "
+          f"physics {t.get('physics', 0):.1f} s, render {t.get('render', 0):.1f} s, write {t.get('write', 0):.1f} s")
+    if s["finalized"]:
+        print(f"{args.out}: complete ({cfg.scenes} scenes): dataset.json and annotations/ written")
+    else:
+        print(f"{args.out}: shard {shard[0]}/{shard[1]} done; join the shards with `funcbin dataset merge`")
+    return 0
+
+
+def _merge(args) -> int:
+    from datagen.pipeline import merge
+
+    path = merge(args.merge_out, args.shards)
+    print(path)
+    return 0
+
+
+def _preview(args) -> int:
+    from pathlib import Path
+
+    from datagen.preview import write_previews
+
+    out = args.preview_out or str(Path(args.dataset) / "preview")
+    for p in write_previews(args.dataset, out, args.n):
+        print(p)
+    return 0
+
+
+def _audit(args) -> int:
+    from datagen.audit import audit, format_report
+    from funcbin.io import write_json
+
+    report = audit(args.dataset)
+    print(format_report(report))
+    if args.json_out:
+        write_json(args.json_out, report)
+    if not report["ok"]:
+        print(f"{args.dataset}: audit failed", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,290 @@
+"""Dataset configuration: YAML (configs/datasets/*.yaml) -> dataclasses.
+
+Every key has a default, so an empty file is a valid config (the built-in default).
+Unknown keys, wrong types and out-of-range values are UserErrors naming the file and the
+key (funcbin.config.from_dict); ``validate`` adds the checks that need the parts and the
+camera geometry (a part that fails ``labels.check_part``, a camera that does not see the
+bin's floor).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from datagen.physics import SettleParams, SimParams
+from datagen.sensor import SensorConfig
+from funcbin.errors import UserError
+
+BUILTIN_PARTS = ("rod_A", "rod_B", "rod_C", "rod_D")
+MAX_FRAMES_PER_SCENE = 100  # image id = scene * 100 + frame + 1
+
+
+@dataclass
+class BinConfig:
+    inner_size_m: list[float] = field(default_factory=lambda: [0.40, 0.30])
+    wall_height_m: float = 0.12
+    wall_thickness_m: float = 0.05
+    floor_thickness_m: float = 0.05
+
+    def __post_init__(self):
+        if len(self.inner_size_m) != 2 or min(self.inner_size_m) <= 0:
+            raise ValueError("bin.inner_size_m: two positive numbers [x, y] in metres")
+        for k in ("wall_height_m", "wall_thickness_m", "floor_thickness_m"):
+            if getattr(self, k) <= 0:
+                raise ValueError(f"bin.{k}: must be > 0 metres")
+        if self.wall_thickness_m < 0.02 or self.floor_thickness_m < 0.02:
+            raise ValueError("bin.wall_thickness_m/floor_thickness_m: below 2 cm parts tunnel at "
+                             "240 Hz; use >= 0.05")
+
+
+@dataclass
+class DropConfig:
+    """Where and how parts start: each at a random place over the inner floor (shrunk by
+    ``margin_m``), with a uniformly random rotation (``orientation: uniform``) or a random
+    yaw and a tilt up to ``max_tilt_deg`` (``orientation: flat``), as low as it can start
+    without touching parts already placed (``gap_m`` apart); dropped in ``waves`` groups,
+    each settled before the next."""
+
+    margin_m: float = 0.005
+    orientation: str = "uniform"
+    max_tilt_deg: float = 30.0
+    gap_m: float = 0.002
+    waves: int = 1
+
+    def __post_init__(self):
+        if self.orientation not in ("uniform", "flat"):
+            raise ValueError("drop.orientation: 'uniform' or 'flat'")
+        if not 0 <= self.max_tilt_deg <= 90:
+            raise ValueError("drop.max_tilt_deg: 0..90 degrees")
+        if self.margin_m < 0 or self.gap_m < 0:
+            raise ValueError("drop.margin_m/gap_m: must be >= 0 metres")
+        if self.waves < 1:
+            raise ValueError("drop.waves: must be >= 1")
+
+
+@dataclass
+class PhysicsConfig:
+    sim: SimParams = field(default_factory=SimParams)
+    settle: SettleParams = field(default_factory=SettleParams)
+    density_kg_m3: float = 7800.0
+    decomposition: str = "auto"
+    sectors: int = 8
+    cache_dir: str = ".cache/funcbin/collision"
+    penetration_tol_m: float = 0.002
+    floor_tol_m: float = 0.001
+    wall_tol_m: float = 0.002
+    max_attempts: int = 20
+
+    def __post_init__(self):
+        if self.density_kg_m3 <= 0:
+            raise ValueError("physics.density_kg_m3: must be > 0")
+        if self.decomposition not in ("auto", "regions", "coacd"):
+            raise ValueError("physics.decomposition: 'auto', 'regions' or 'coacd'")
+        if self.sectors < 5:
+            raise ValueError("physics.sectors: must be >= 5 (fewer leaves rings too thin at the cuts)")
+        if self.max_attempts < 1:
+            raise ValueError("physics.max_attempts: must be >= 1")
+        for k in ("penetration_tol_m", "floor_tol_m", "wall_tol_m"):
+            if getattr(self, k) < 0:
+                raise ValueError(f"physics.{k}: must be >= 0")
+
+
+@dataclass
+class CameraConfig:
+    """A pinhole camera (OpenCV frame) above the bin looking at ``target_m``.
+
+    ``cx``/``cy`` default to the image centre. Each view jitters the eye by up to
+    ``jitter_m`` on each axis and the target by up to ``target_jitter_m`` in x, y.
+    """
+
+    width: int = 640
+    height: int = 480
+    fx: float = 615.0
+    fy: float = 615.0
+    cx: float | None = None
+    cy: float | None = None
+    height_m: float = 0.70
+    target_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    jitter_m: float = 0.02
+    target_jitter_m: float = 0.01
+
+    def __post_init__(self):
+        if self.width < 8 or self.height < 8:
+            raise ValueError("camera.width/height: at least 8 pixels")
+        if self.fx <= 0 or self.fy <= 0:
+            raise ValueError("camera.fx/fy: must be > 0 pixels")
+        if self.height_m <= 0:
+            raise ValueError("camera.height_m: must be > 0 (metres above the floor)")
+        if len(self.target_m) != 3:
+            raise ValueError("camera.target_m: three numbers [x, y, z]")
+        if self.jitter_m < 0 or self.target_jitter_m < 0:
+            raise ValueError("camera.jitter_m/target_jitter_m: must be >= 0")
+
+    def K(self) -> np.ndarray:
+        cx = self.width / 2 if self.cx is None else self.cx
+        cy = self.height / 2 if self.cy is None else self.cy
+        return np.array([[self.fx, 0.0, cx], [0.0, self.fy, cy], [0.0, 0.0, 1.0]])
+
+
+@dataclass
+class EncodingConfig:
+    """Depth range of the paper's 8-bit normalisation (eq. 1), metres from the camera."""
+
+    p_min_m: float = 0.45
+    p_max_m: float = 0.80
+
+    def __post_init__(self):
+        if not 0 < self.p_min_m < self.p_max_m:
+            raise ValueError("encoding: need 0 < p_min_m < p_max_m (metres)")
+
+
+@dataclass
+class DatasetConfig:
+    parts: list[str] = field(default_factory=lambda: list(BUILTIN_PARTS))
+    parts_per_scene: list[int] = field(default_factory=lambda: [10, 15])
+    scenes: int = 100
+    seed: int = 0
+    views_per_pile: int = 2
+    picking_steps: int = 1
+    splits: dict = field(default_factory=lambda: {"train": 0.8, "val": 0.1, "test": 0.1})
+    min_visible_px: int = 100
+    torchvision_compatible: bool = False
+    bin: BinConfig = field(default_factory=BinConfig)
+    drop: DropConfig = field(default_factory=DropConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    encoding: EncodingConfig = field(default_factory=EncodingConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+
+    def __post_init__(self):
+        if not self.parts:
+            raise ValueError("parts: list at least one part file (or a built-in: rod_A..rod_D)")
+        if len(self.parts_per_scene) != 2 or self.parts_per_scene[0] < 0 \
+                or self.parts_per_scene[1] < self.parts_per_scene[0]:
+            raise ValueError("parts_per_scene: [min, max] with 0 <= min <= max")
+        if self.parts_per_scene[1] > 200:
+            raise ValueError("parts_per_scene: at most 200 parts a scene")
+        if self.scenes < 0:
+            raise ValueError("scenes: must be >= 0")
+        if self.seed < 0:
+            raise ValueError("seed: must be >= 0")
+        if self.views_per_pile < 1:
+            raise ValueError("views_per_pile: must be >= 1")
+        if self.picking_steps < 0:
+            raise ValueError("picking_steps: must be >= 0")
+        if self.views_per_pile * (self.picking_steps + 1) > MAX_FRAMES_PER_SCENE:
+            raise ValueError(f"views_per_pile * (picking_steps + 1): at most {MAX_FRAMES_PER_SCENE} "
+                             "frames a scene")
+        if self.min_visible_px < 0:
+            raise ValueError("min_visible_px: must be >= 0")
+        if not isinstance(self.splits, dict) or not self.splits:
+            raise ValueError("splits: a mapping of split name -> fraction, e.g. {train: 0.8, val: 0.2}")
+        for name, frac in self.splits.items():
+            if not isinstance(name, str) or not name.isidentifier():
+                raise ValueError(f"splits.{name}: split names must be plain words")
+            if isinstance(frac, bool) or not isinstance(frac, (int, float)) or frac < 0:
+                raise ValueError(f"splits.{name}: must be a fraction >= 0")
+        if not math.isclose(sum(self.splits.values()), 1.0, abs_tol=1e-6):
+            raise ValueError(f"splits: fractions must sum to 1 (they sum to {sum(self.splits.values()):g})")
+
+
+def resolve_part_path(name: str, source: str | Path | None = None) -> Path:
+    """A part entry -> file: a built-in name (rod_A), a path as given, or relative to
+    the config file's folder."""
+    import labels
+
+    builtin = Path(labels.__file__).parent / "parts" / f"{name}.ply"
+    if "/" not in name and not name.endswith((".ply", ".obj", ".glb", ".stl", ".off")) and builtin.is_file():
+        return builtin
+    p = Path(name)
+    if p.is_file():
+        return p
+    if source is not None and not p.is_absolute():
+        q = Path(source).parent / p
+        if q.is_file():
+            return q
+    raise UserError(f"{source or 'config'}: parts: part file {name!r} not found; give a path or a "
+                    f"built-in name ({', '.join(BUILTIN_PARTS)}, bolt)")
+
+
+def part_file_label(path: Path) -> str:
+    """How scene.json names a part file: relative to the repository for built-ins
+    (``labels/parts/rod_A.ply``), else the path as resolved."""
+    import labels
+
+    root = Path(labels.__file__).resolve().parent.parent
+    try:
+        return Path(path).resolve().relative_to(root).as_posix()
+    except ValueError:
+        return Path(path).resolve().as_posix()
+
+
+def load_config(path: str | Path | None, overrides: dict | None = None) -> DatasetConfig:
+    """Read and validate a dataset config (None: the built-in defaults)."""
+    from funcbin.config import from_dict, load_yaml
+
+    data = load_yaml(path) if path is not None else {}
+    data.update(overrides or {})
+    source = str(path) if path is not None else "config"
+    cfg = from_dict(DatasetConfig, data, source=source)
+    validate(cfg, source)
+    # built-in names stay names; other entries become absolute paths, so the resolved
+    # config (written beside the dataset) reads the same parts from anywhere
+    cfg.parts = [p if p in BUILTIN_PARTS or p == "bolt" else str(resolve_part_path(p, source).resolve())
+                 for p in cfg.parts]
+    return cfg
+
+
+def validate(cfg: DatasetConfig, source: str = "config") -> None:
+    """Checks that need geometry: parts exist and pass labels.check_part; the camera sees
+    the bin's inner floor; the depth range covers the floor."""
+    from datagen import scene
+
+    for name in cfg.parts:
+        load_checked_part(name, source)
+    K = cfg.camera.K()
+    T = nominal_camera_pose(cfg)
+    corners = scene.inner_floor_corners(cfg.bin.inner_size_m)
+    pc = (corners - T[:3, 3]) @ T[:3, :3]
+    if np.any(pc[:, 2] <= 0):
+        raise UserError(f"{source}: camera: the bin floor is behind the camera; raise camera.height_m")
+    uv = pc[:, :2] / pc[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
+    if np.any(uv < 0) or np.any(uv[:, 0] > cfg.camera.width) or np.any(uv[:, 1] > cfg.camera.height):
+        raise UserError(f"{source}: camera: the bin's inner floor corners fall outside the "
+                        f"{cfg.camera.width}x{cfg.camera.height} image (at u,v "
+                        f"{np.round(uv).astype(int).tolist()}); raise camera.height_m or lower fx/fy")
+    floor_z = float(pc[:, 2].max()) + cfg.camera.jitter_m
+    if floor_z > cfg.encoding.p_max_m:
+        raise UserError(f"{source}: encoding.p_max_m: {cfg.encoding.p_max_m} m is nearer than the "
+                        f"bin floor ({floor_z:.3f} m from the camera); raise it")
+
+
+_PART_CACHE: dict[str, object] = {}
+
+
+def load_checked_part(name: str, source: str = "config"):
+    """labels.load_part of a config entry, refusing a part with check_part errors."""
+    import labels
+
+    path = resolve_part_path(name, source)
+    key = str(path.resolve())
+    if key in _PART_CACHE:
+        return _PART_CACHE[key]
+    part = labels.load_part(path)
+    errors = [f for f in labels.check_part(part) if f.level == "error"]
+    if errors:
+        raise UserError(f"{source}: parts: {path} fails `funcbin parts check`: {errors[0].message}")
+    _PART_CACHE[key] = part
+    return part
+
+
+def nominal_camera_pose(cfg: DatasetConfig) -> np.ndarray:
+    """T_world_cam of the un-jittered camera: above the target, looking straight down."""
+    from datagen.scene import look_at
+
+    t = np.asarray(cfg.camera.target_m, dtype=np.float64)
+    return look_at(t + (0.0, 0.0, cfg.camera.height_m), t)

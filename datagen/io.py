@@ -1,0 +1,83 @@
+"""Reading a dataset back: ``load_frame`` is what downstream stages use (CONTRACTS.md)."""
+
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from funcbin.errors import UserError
+
+MAPS = ("instance", "function", "region", "hole")
+
+
+@lru_cache(maxsize=64)
+def _scene_json(path: str, mtime_ns: int) -> dict:
+    return json.loads(Path(path).read_text(encoding="utf-8"))
+
+
+def load_scene(dataset_dir: str | Path, scene: int) -> dict:
+    """The scene.json of ``scene`` (cached; do not modify the returned dict)."""
+    p = Path(dataset_dir) / "scenes" / f"{int(scene):06d}" / "scene.json"
+    if not p.is_file():
+        raise UserError(f"{p}: no such scene in the dataset; list {Path(dataset_dir) / 'scenes'}")
+    try:
+        return _scene_json(str(p), p.stat().st_mtime_ns)
+    except json.JSONDecodeError as e:
+        raise UserError(f"{p}: not valid JSON ({e.msg}); regenerate the scene") from None
+
+
+def _png(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise UserError(f"{path}: missing or not a PNG; regenerate the scene")
+    return img
+
+
+def load_frame(dataset_dir: str | Path, scene: int, frame: int) -> dict:
+    """One frame of a dataset.
+
+    Returns ``depth_m`` (H, W) float32 metres (0 = no measurement), ``instance`` uint16,
+    ``function`` uint8, ``region`` uint8, ``hole`` uint16 arrays, ``K`` (3, 3),
+    ``T_world_cam`` (4, 4) float64, ``frame`` (the frame's entry of scene.json) and
+    ``scene`` (scene.json without the frames).
+    """
+    from funcbin.depth import mm_to_m
+
+    sj = load_scene(dataset_dir, scene)
+    frames = sj.get("frames", [])
+    if not 0 <= int(frame) < len(frames):
+        raise UserError(f"scene {scene}: no frame {frame}; it has frames 0..{len(frames) - 1}")
+    fr = frames[int(frame)]
+    base = Path(dataset_dir) / "scenes" / f"{int(scene):06d}"
+    stem = f"f{int(frame):02d}"
+    out = {"depth_m": mm_to_m(_png(base / f"{stem}.depth.png"))}
+    for key in MAPS:
+        out[key] = _png(base / f"{stem}.{key}.png")
+    out["K"] = np.asarray(fr["camera"]["K"], dtype=np.float64)
+    out["T_world_cam"] = np.asarray(fr["camera"]["T_world_cam"], dtype=np.float64)
+    out["frame"] = fr
+    out["scene"] = {k: v for k, v in sj.items() if k != "frames"}
+    return out
+
+
+def load_manifest(dataset_dir: str | Path) -> dict:
+    p = Path(dataset_dir) / "dataset.json"
+    if not p.is_file():
+        raise UserError(f"{dataset_dir}: no dataset.json; not a finished funcbin dataset "
+                        "(run `funcbin dataset ... --resume` to finish it)")
+    return json.loads(p.read_text(encoding="utf-8"))
+
+
+def frames(dataset_dir: str | Path) -> list[tuple[int, int]]:
+    """Every (scene, frame) of a dataset folder, in order."""
+    root = Path(dataset_dir) / "scenes"
+    out = []
+    for d in sorted(p for p in root.iterdir() if p.is_dir() and p.name.isdigit()):
+        n = len(load_scene(dataset_dir, int(d.name)).get("frames", []))
+        out += [(int(d.name), f) for f in range(n)]
+    return out
