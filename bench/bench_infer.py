@@ -63,32 +63,36 @@ def main() -> None:
     depths = [torch.from_numpy(d).to(args.device)
               for d in synthetic_depths(args.batch, args.height, args.width, p["p_min_m"], p["p_max_m"])]
 
-    def timed(module) -> list[float]:
-        out = []
-        with torch.inference_mode(), quiet_torchscript():
-            for k in range(args.warmup + args.runs):
-                if args.device.startswith("cuda"):
-                    torch.cuda.synchronize()
-                t = time.perf_counter()
-                dets = module.predict_batch(depths)
-                if args.device.startswith("cuda"):
-                    torch.cuda.synchronize()
-                if k >= args.warmup:
-                    out.append((time.perf_counter() - t) / len(depths))
-        timed.detections = int(np.mean([len(d["scores"]) for d in dets]))
-        return out
+    def once(module) -> tuple[float, float, int]:
+        if args.device.startswith("cuda"):
+            torch.cuda.synchronize()
+        w, c = time.perf_counter(), time.process_time()
+        dets = module.predict_batch(depths)
+        if args.device.startswith("cuda"):
+            torch.cuda.synchronize()
+        n = len(depths)
+        return (time.perf_counter() - w) / n, (time.process_time() - c) / n, int(np.mean([len(d["scores"]) for d in dets]))
 
-    # interleave so drift in machine load hits both alike
-    e1, s1 = timed(eager), timed(scripted)
-    e2, s2 = timed(eager), timed(scripted)
-    e, s = statistics.median(e1 + e2), statistics.median(s1 + s2)
+    # alternate eager and scripted run by run (and which goes first), so drifting
+    # machine load (2 shared cores here) hits both alike
+    times = {"eager": [], "torchscript": []}
+    with torch.inference_mode(), quiet_torchscript():
+        for k in range(args.warmup + args.runs):
+            order = [("eager", eager), ("torchscript", scripted)]
+            for name, module in order if k % 2 == 0 else order[::-1]:
+                r = once(module)
+                if k >= args.warmup:
+                    times[name].append(r)
+    ndet = times["eager"][-1][2]
+    e, s = (statistics.median(t[0] for t in times[n]) for n in ("eager", "torchscript"))
+    ec, sc = (statistics.median(t[1] for t in times[n]) for n in ("eager", "torchscript"))
     dev = torch.cuda.get_device_name() if args.device.startswith("cuda") else f"cpu, {torch.get_num_threads()} threads"
     print(f"model {meta['model_config']['arch']} min/max size {meta['model_config']['min_size']}/"
           f"{meta['model_config']['max_size']}, input {args.height}x{args.width}, batch {args.batch}, "
-          f"{timed.detections} detections/image, {dev}, torch {torch.__version__}")
-    print(f"eager       {1000 * e:8.1f} ms/image (median of {len(e1 + e2)})")
-    print(f"torchscript {1000 * s:8.1f} ms/image (median of {len(s1 + s2)})")
-    print(f"ratio torchscript/eager {s / e:.3f} (target <= 1.05)")
+          f"{ndet} detections/image, {dev}, torch {torch.__version__}, {args.runs} runs each")
+    print(f"eager       {1000 * e:8.1f} ms/image wall  {1000 * ec:8.1f} ms/image cpu (medians)")
+    print(f"torchscript {1000 * s:8.1f} ms/image wall  {1000 * sc:8.1f} ms/image cpu (medians)")
+    print(f"ratio torchscript/eager: wall {s / e:.3f}, cpu {sc / ec:.3f} (target <= 1.05)")
 
 
 def _cuda() -> bool:

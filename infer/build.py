@@ -16,10 +16,20 @@ def meta_of(ckpt: dict, path: str | Path) -> dict:
     """The self-description a bundle carries: family, categories (labels/), input, sizes."""
     from labels import taxonomy
 
-    family = ckpt["family"]
-    if family not in taxonomy.FAMILIES:
-        raise UserError(f"{path}: family {family!r} is not in labels.taxonomy; known: {', '.join(taxonomy.FAMILIES)}")
-    cats = taxonomy.categories(family)
+    family = str(ckpt["family"])
+    task = ckpt.get("task", "functions")
+    if task == "functions":
+        if family not in taxonomy.FAMILIES:
+            raise UserError(f"{path}: family {family!r} is not in labels.taxonomy; known: {', '.join(taxonomy.FAMILIES)}")
+        cats = taxonomy.categories(family)
+    elif task == "objects":  # whole-part model: family "connecting_rod" or "connecting_rod+bolt"
+        names = family.split("+")
+        unknown = [n for n in names if n not in taxonomy.FAMILIES]
+        if unknown:
+            raise UserError(f"{path}: object families {unknown} are not in labels.taxonomy; known: {', '.join(taxonomy.FAMILIES)}")
+        cats = taxonomy.object_categories(names)
+    else:
+        raise UserError(f"{path}: task {task!r} is neither 'functions' nor 'objects'")
     saved = ckpt.get("categories")
     if saved and [(c.get("id"), c.get("name")) for c in saved] != [(c["id"], c["name"]) for c in cats]:
         raise UserError(
@@ -31,8 +41,9 @@ def meta_of(ckpt: dict, path: str | Path) -> dict:
     return {
         "format": FORMAT,
         "family": family,
+        "task": task,
         "categories": cats,
-        "num_classes": taxonomy.num_classes(family),
+        "num_classes": len(cats) + 1,
         "input": {
             "encoding": inp["encoding"],
             "p_min_m": float(inp["p_min_m"]),
@@ -50,13 +61,12 @@ def eager_from_checkpoint(ckpt: dict, path: str | Path):
     from funcbin.config import from_dict
     from funcbin.io import dumps_json
     from infer.module import DepthMaskRCNN
-    from labels import taxonomy
     from train.model import ModelConfig, build_model
 
     meta = meta_of(ckpt, path)
     cfg = from_dict(ModelConfig, dict(ckpt["model_config"]), source=f"{path}: model_config")
     cfg.pretrained = "none"  # the checkpoint carries every weight
-    model = build_model(cfg, taxonomy.num_classes(meta["family"]))
+    model = build_model(cfg, meta["num_classes"])
     try:
         model.load_state_dict(ckpt["model"], strict=True)
     except (RuntimeError, TypeError, AttributeError) as e:

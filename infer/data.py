@@ -55,12 +55,13 @@ def find_dataset_root(path: str | Path) -> Path | None:
     return None
 
 
-def split_file(dataset: str | Path, split: str) -> Path:
-    path = Path(dataset) / "annotations" / f"functions_{split}.json"
+def split_file(dataset: str | Path, split: str, task: str = "functions") -> Path:
+    """DATASET/annotations/{task}_{split}.json (task: functions | objects), checked."""
+    path = Path(dataset) / "annotations" / f"{task}_{split}.json"
     if not Path(dataset).is_dir():
         raise UserError(f"{dataset}: no such dataset folder")
     if not path.is_file():
-        have = sorted(p.stem.removeprefix("functions_") for p in (Path(dataset) / "annotations").glob("functions_*.json"))
+        have = sorted(p.stem.removeprefix(f"{task}_") for p in (Path(dataset) / "annotations").glob(f"{task}_*.json"))
         raise UserError(f"{path}: no annotations for split {split!r}; this dataset has: {', '.join(have) or 'none'}")
     return path
 

@@ -86,11 +86,12 @@ def _imwrite(cv2, path: Path, img) -> None:
 
 def evaluate_split(predictor, dataset: str | Path, split: str = "test", score_threshold: float = 0.0,
                    limit: int | None = None) -> dict:
-    """COCOeval segm + bbox AP of ``predictor`` on a dataset split (functions_{split}.json)."""
+    """COCOeval segm + bbox AP of ``predictor`` on a dataset split: functions_{split}.json,
+    or objects_{split}.json for a whole-part model (model.json task "objects")."""
     from infer.data import load_coco, read_depth, split_file
     from infer.results import check_categories, coco_eval, to_coco
 
-    gt_path = split_file(dataset, split)
+    gt_path = split_file(dataset, split, predictor.meta.get("task", "functions"))
     gt = load_coco(gt_path)
     check_categories(predictor.categories, gt["categories"], gt_path)
     images = gt["images"][:limit] if limit else gt["images"]

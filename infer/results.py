@@ -51,7 +51,7 @@ def overlay(depth_m: np.ndarray, det: dict, categories: list[dict], p_min_m: flo
         cat = by_id.get(int(det["labels"][k]))
         if cat is None:
             continue
-        bgr = np.array(cat["color"][::-1], np.float32)
+        bgr = np.array(_colour(cat)[::-1], np.float32)
         m = det["masks"][k] >= 0.5
         img[m] = 0.45 * img[m] + 0.55 * bgr
     img = img.astype(np.uint8)
@@ -59,12 +59,18 @@ def overlay(depth_m: np.ndarray, det: dict, categories: list[dict], p_min_m: flo
         cat = by_id.get(int(det["labels"][k]))
         if cat is None:
             continue
-        colour = tuple(int(c) for c in cat["color"][::-1])
+        colour = tuple(int(c) for c in _colour(cat)[::-1])
         x0, y0, x1, y1 = (int(round(v)) for v in det["boxes"][k])
         cv2.rectangle(img, (x0, y0), (x1, y1), colour, 1)
         cv2.putText(img, f"{cat['name']} {det['scores'][k]:.2f}", (x0, max(10, y0 - 3)),
                     cv2.FONT_HERSHEY_SIMPLEX, 0.35, colour, 1, cv2.LINE_AA)
     return img
+
+
+def _colour(cat: dict) -> list[int]:
+    """A category's RGB: the taxonomy's function colour; object (whole-part) categories,
+    which have none, green."""
+    return list(cat.get("color") or (0, 200, 0))
 
 
 def coco_eval(gt: dict, results: list[dict]) -> dict:

@@ -120,7 +120,7 @@ def bundle(checkpoint, dataset):
     return out
 
 
-def test_fallback_encoding_is_eq1_over_255():
+def test_model_input_encoding_is_eq1_over_255():
     from infer.module import encode
 
     d = np.array([[0.0, 0.5, 0.7, 1.0, 1.3, np.nan]], np.float32)
@@ -328,3 +328,17 @@ def test_checkpoint_predictor_batches_like_single_images(checkpoint):
     keep = batch[1]["scores"] >= 0.1
     assert np.array_equal(batch[1]["labels"][keep], single["labels"])
     assert np.allclose(batch[1]["boxes"][keep], single["boxes"], atol=1e-3)
+
+
+def test_objects_checkpoint_gets_object_categories_and_bad_family_is_user_error():
+    from funcbin.errors import UserError
+    from infer.build import meta_of
+
+    ck = {"family": "connecting_rod+bolt", "task": "objects", "model_config": CFG,
+          "input": {"encoding": "depth_u8", "p_min_m": P_MIN, "p_max_m": P_MAX, "channels": "depth3"}}
+    meta = meta_of(ck, "objects.pt")
+    assert meta["categories"] == taxonomy.object_categories(["connecting_rod", "bolt"]) and meta["num_classes"] == 3
+    with pytest.raises(UserError, match="piston"):
+        meta_of(dict(ck, family="piston", task="functions"), "x.pt")
+    with pytest.raises(UserError, match="differ from labels.taxonomy"):
+        meta_of(dict(ck, family="bolt", task="functions", categories=taxonomy.categories(FAMILY)), "x.pt")
