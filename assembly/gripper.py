@@ -9,7 +9,8 @@ q = stroke / 2 is closed (gap 0).
 The base is moved by a JOINT_FIXED constraint to the world whose pivot is changed each
 step with a bounded ``maxForce``: a gripper that runs into something stops (and the
 trial sees it) instead of teleporting through it. Fingers close under POSITION_CONTROL
-with a bounded force, so the grip force, not a kinematic clamp, holds the part.
+with a bounded force, so the grip force, not a kinematic clamp, holds the part; a gear
+constraint links the two fingers (q0 == q1) as the real gripper's linkage does.
 """
 
 from __future__ import annotations
@@ -31,9 +32,9 @@ class GripperConfig:
     pad_length_m: float = 0.040  # along z (the approach)
     palm_size_m: tuple[float, float, float] = (0.12, 0.06, 0.08)  # x, y, z of the palm box
     palm_mass_kg: float = 0.9
-    finger_mass_kg: float = 0.05
-    grip_force_n: float = 60.0  # per finger; 2F-85 range 20-235 N
-    close_speed_m_s: float = 0.08  # per finger
+    finger_mass_kg: float = 0.2  # light fingers under a big force sink into the part (solver mass ratio)
+    grip_force_n: float = 40.0  # per finger; 2F-85 range 20-235 N
+    close_speed_m_s: float = 0.1  # per finger
     base_max_force_n: float = 300.0  # bound on the arm's push/pull (the constraint)
     pad_friction: float = 1.0  # rubber pads
     pad_spinning_friction: float = 0.01  # torque per newton about the contact normal (pad area)
@@ -98,11 +99,19 @@ class Gripper:
             pb.changeDynamics(self.body, link, lateralFriction=c.pad_friction,
                               spinningFriction=c.pad_spinning_friction, physicsClientId=client)
         pb.changeDynamics(self.body, -1, lateralFriction=0.5, physicsClientId=client)
+        pb.changeDynamics(self.body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
+                          physicsClientId=client)
         self.constraint = pb.createConstraint(
             self.body, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0], pos,
             childFrameOrientation=quat, physicsClientId=client,
         )
         pb.changeConstraint(self.constraint, pos, quat, maxForce=c.base_max_force_n,
+                            physicsClientId=client)
+        # the 2F-85's fingers are linked: a gear keeps q0 == q1, so the pair cannot slide
+        # sideways along the jaw axis under a tilted load (independent fingers do)
+        self.gear = pb.createConstraint(self.body, 0, self.body, 1, pb.JOINT_GEAR, [1, 0, 0],
+                                        [0, 0, 0], [0, 0, 0], physicsClientId=client)
+        pb.changeConstraint(self.gear, gearRatio=-1, maxForce=20.0 * c.grip_force_n,
                             physicsClientId=client)
         q = self.q_for_gap(opening_m)
         for j in (0, 1):
@@ -145,6 +154,11 @@ class Gripper:
     def command(self, T_world_tcp: np.ndarray) -> None:
         """Set the arm's target TCP pose (the constraint pulls the base there, bounded)."""
         pos, quat = matrix_to_pose(T_world_tcp)
+        self.pb.changeConstraint(self.constraint, pos, quat, maxForce=self.cfg.base_max_force_n,
+                                 physicsClientId=self.cid)
+
+    def command_pq(self, pos: list[float], quat: list[float]) -> None:
+        """``command`` with the pose as pybullet (position, quaternion xyzw)."""
         self.pb.changeConstraint(self.constraint, pos, quat, maxForce=self.cfg.base_max_force_n,
                                  physicsClientId=self.cid)
 

@@ -57,23 +57,25 @@ class TrialConfig:
 
     timestep_s: float = 1.0 / 240.0
     solver_iterations: int = 50
-    settle_s: float = 0.25  # let the pile settle on the trial's own collision shapes
+    settle_s: float = 0.1  # let the pile settle on the trial's own collision shapes
+    sleep_pile: bool = True  # parts start asleep (Bullet wakes what is touched): ~same physics, faster
     part_friction: float = 0.5
     part_density_kg_m3: float = 1240.0  # the paper's rods are 3D printed (PLA)
-    pre_grasp_m: float = 0.10  # start this far back along the approach axis
-    finger_depth_m: float = 0.010  # fingertips go this far past G along the approach
+    pre_grasp_m: float = 0.06  # start this far back along the approach axis
+    finger_depth_m: float = 0.010  # fingertips go this far past G (when G has no insertion_m)
     opening_margin_m: float = 0.02  # open to the estimate's opening plus this (capped at stroke)
-    approach_speed_m_s: float = 0.15
+    approach_speed_m_s: float = 0.2
     approach_force_limit_n: float = 20.0  # summed normal force on the pile during approach
     track_tol_m: float = 0.006  # a pose the arm cannot reach within this is blocked
     close_time_s: float = 0.7
     min_gap_m: float = 0.002  # closed further than this: nothing was grasped
-    lift_m: float = 0.15
-    lift_speed_m_s: float = 0.15
-    hold_s: float = 0.3
+    lift_m: float = 0.10
+    lift_speed_m_s: float = 0.25
+    hold_s: float = 0.2
     slip_tol_m: float = 0.01
     tangle_rise_m: float = 0.03
-    carry_height_m: float = 0.12  # A above the shaft top while carrying
+    carry_height_m: float = 0.08  # A above the shaft top while carrying
+    hover_m: float = 0.02  # A above the shaft top where the slow insertion starts
     carry_speed_m_s: float = 0.3
     turn_speed_rad_s: float = 1.5
     lower_speed_m_s: float = 0.05
@@ -91,7 +93,7 @@ class TrialConfig:
         if self.shaft_xy_m is not None and len(self.shaft_xy_m) != 2:
             raise ValueError("trial.shaft_xy_m: two numbers [x, y] or null")
         for name in ("pre_grasp_m", "lift_m", "approach_speed_m_s", "lift_speed_m_s",
-                     "carry_speed_m_s", "lower_speed_m_s", "shaft_height_m", "insert_depth_m",
+                     "carry_speed_m_s", "lower_speed_m_s", "hover_m", "shaft_height_m", "insert_depth_m",
                      "part_density_kg_m3", "turn_speed_rad_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"trial.{name}: must be > 0, got {getattr(self, name)}")
@@ -117,7 +119,9 @@ class TrialResult:
     hole_depth_m: float | None = None  # assembly hole centre below the shaft top
     hole_offset_m: float | None = None  # hole centre from the shaft axis
     hole_tilt_deg: float | None = None
+    hover_offset_m: float | None = None  # assembly hole centre from the shaft axis, before lowering
     sim_time_s: float = 0.0
+    detail: str = ""  # what the trial saw, in words (which contact, how far short)
     images: dict = field(default_factory=dict, repr=False)  # name -> (H, W, 3) uint8
 
     def row(self) -> dict:
@@ -130,7 +134,8 @@ class TrialResult:
             "grasped_part": self.grasped_part, "target_part": self.target_part,
             "target_hole": self.target_hole, "hole_depth_m": r(self.hole_depth_m),
             "hole_offset_m": r(self.hole_offset_m), "hole_tilt_deg": r(self.hole_tilt_deg, 2),
-            "sim_time_s": r(self.sim_time_s, 3),
+            "hover_offset_m": r(self.hover_offset_m),
+            "sim_time_s": r(self.sim_time_s, 3), "detail": self.detail,
         }
 
 
@@ -194,6 +199,12 @@ class _Trial:
         for pid, T in scene.poses:
             self.bodies[int(pid)] = world.add_part(cid, scene.collision_obj, mass, T,
                                                    cfg.part_friction, shape)
+            if cfg.sleep_pile:
+                b = self.bodies[int(pid)]
+                pb.changeDynamics(b, -1, activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING,
+                                  physicsClientId=cid)
+                pb.changeDynamics(b, -1, activationState=pb.ACTIVATION_STATE_SLEEP,
+                                  physicsClientId=cid)
         self.part_of_body = {b: k for k, b in self.bodies.items()}
         self.static = {self.floor, self.shaft, *self.walls}
         self.grip: Gripper | None = None
@@ -222,14 +233,14 @@ class _Trial:
         ang = float((rots[0].inv() * rots[1]).magnitude())
         dt = self.cfg.timestep_s
         n = max(1, math.ceil(max(dist / speed_m_s, ang / self.cfg.turn_speed_rad_s) / dt))
-        slerp = Slerp([0.0, 1.0], rots)
-        mon = None if monitor is None else (lambda: monitor(T))
-        for i in range(1, n + 1):
-            s = i / n
-            T = np.eye(4)
-            T[:3, :3] = slerp([s]).as_matrix()[0]
-            T[:3, 3] = (1 - s) * T0[:3, 3] + s * T_target[:3, 3]
-            g.command(T)
+        s = np.arange(1, n + 1) / n
+        quats = Slerp([0.0, 1.0], rots)(s).as_quat()
+        poss = (1 - s)[:, None] * T0[:3, 3] + s[:, None] * T_target[:3, 3]
+        cur = [poss[0]]
+        mon = None if monitor is None else (lambda: monitor(cur[0]))
+        for i in range(n):
+            cur[0] = poss[i]
+            g.command_pq(poss[i].tolist(), quats[i].tolist())
             why = self.step(1, mon)
             if why:
                 return why
@@ -237,19 +248,21 @@ class _Trial:
             why = self.step(1, mon)
             if why:
                 return why
-            if self.pose_error(T_target) < 0.5 * self.cfg.track_tol_m:
+            if self.pose_error(T_target[:3, 3]) < 0.5 * self.cfg.track_tol_m:
                 break
         return None
 
-    def pose_error(self, T_target: np.ndarray) -> float:
-        return float(np.linalg.norm(self.grip.pose()[:3, 3] - T_target[:3, 3]))
+    def pose_error(self, target_pos: np.ndarray) -> float:
+        """Distance of the TCP from ``target_pos`` (3,), metres."""
+        pos, _ = self.pb.getBasePositionAndOrientation(self.grip.body, physicsClientId=self.cid)
+        return float(np.linalg.norm(np.asarray(pos) - target_pos))
 
     def snapshot(self, name: str, target: np.ndarray) -> None:
         if not self.snapshots:
             return
         pb = self.pb
         w, h = 320, 240
-        eye = np.asarray(target) + np.array([0.32, -0.38, 0.30])
+        eye = np.asarray(target) + np.array([0.16, -0.19, 0.15])
         view = pb.computeViewMatrix(eye.tolist(), list(map(float, target)), [0, 0, 1])
         proj = pb.computeProjectionMatrixFOV(50, w / h, 0.05, 3.0)
         img = pb.getCameraImage(w, h, view, proj, renderer=pb.ER_TINY_RENDERER,
@@ -260,6 +273,12 @@ class _Trial:
     # --- queries -----------------------------------------------------------------
     def part_pose(self, pid: int) -> np.ndarray:
         return world.body_pose(self.cid, self.bodies[pid])
+
+    def drop_others(self, keep: int) -> None:
+        """Remove every part but ``keep`` from the world."""
+        for k in [k for k in self.bodies if k != keep]:
+            self.pb.removeBody(self.bodies.pop(k), physicsClientId=self.cid)
+        self.part_of_body = {b: k for k, b in self.bodies.items()}
 
     def parts_touching(self, link: int) -> set[int]:
         """Part ids touching gripper link ``link`` (0, 1: the fingers)."""
@@ -326,7 +345,9 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
 
     T_grasp = np.eye(4)
     T_grasp[:3, :3] = R
-    T_grasp[:3, 3] = g_pos + approach * cfg.finger_depth_m
+    # how deep the tips go past G: the estimator's checked insertion when it gives one
+    depth = float(G.get("insertion_m") or cfg.finger_depth_m)
+    T_grasp[:3, 3] = g_pos + approach * depth
     T_pre = T_grasp.copy()
     T_pre[:3, 3] = T_grasp[:3, 3] - approach * cfg.pre_grasp_m
     opening = G.get("opening_m")
@@ -335,22 +356,31 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     g = t.grip
 
     # --- approach --------------------------------------------------------------------
-    def on_approach(T_cmd):
-        push = 0.0
-        for _, b, _, f in g.contacts():
+    def on_approach(p_cmd):
+        push: dict[int, float] = {}
+        for lk, b, _, f in g.contacts():
             if b in t.static and b != t.shaft:
+                res.detail = f"{_LINKS[lk]} touched the {'floor' if b == t.floor else 'bin'}"
                 return "approach_collision"
             if b in t.part_of_body:
-                push += f
-        return "approach_collision" if push > cfg.approach_force_limit_n else None
+                key = (lk, t.part_of_body[b])
+                push[key] = push.get(key, 0.0) + f
+        if sum(push.values()) > cfg.approach_force_limit_n:
+            (lk, k), f = max(push.items(), key=lambda kv: kv[1])
+            res.detail = (f"pushed the pile with {sum(push.values()):.0f} N "
+                          f"(most: {_LINKS[lk]} on part {k}, {f:.0f} N)")
+            return "approach_collision"
+        return None
 
     t.pb.performCollisionDetection(physicsClientId=t.cid)
     if any(b in t.static and d < -0.002 for b, d in _penetrations(t)):
-        res.reason = "approach_collision"
+        res.reason, res.detail = "approach_collision", "pre-grasp pose inside the bin or floor"
         return res
     why = t.move(T_grasp, cfg.approach_speed_m_s, on_approach)
-    if why or t.pose_error(T_grasp) > cfg.track_tol_m:
+    short = t.pose_error(T_grasp[:3, 3])
+    if why or short > cfg.track_tol_m:
         res.reason = "approach_collision"
+        res.detail = res.detail or f"stopped {1000 * short:.0f} mm short of the grasp pose"
         return res
 
     # --- close ---------------------------------------------------------------------
@@ -365,6 +395,8 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     held = t.parts_touching(0) & t.parts_touching(1)
     if g.gap() < cfg.min_gap_m or not held:
         res.reason = "missed_grasp"
+        res.detail = ("the fingers closed on nothing" if g.gap() < cfg.min_gap_m
+                      else "no part between both pads")
         return res
     pid = min(held, key=lambda k: np.linalg.norm(t.part_pose(k)[:3, 3] - g_pos))
     res.grasped_part = pid
@@ -377,7 +409,7 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
         rel = np.linalg.inv(g.pose()) @ t.part_pose(pid)
         return float(np.linalg.norm(rel[:3, 3] - rel0[:3, 3])) > cfg.slip_tol_m
 
-    def on_carry(T_cmd):
+    def on_carry(p_cmd):
         if t.shaft_touched:
             return "gripper_shaft_collision"
         if not (t.parts_touching(0) | t.parts_touching(1)) & {pid}:
@@ -389,8 +421,10 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     T_lift[2, 3] += cfg.lift_m
     t.move(T_lift, cfg.lift_speed_m_s, on_carry)
     t.step(int(round(cfg.hold_s / dt)))
-    if any(t.part_pose(k)[2, 3] - z0[k] > cfg.tangle_rise_m for k in z0):
+    risen = [k for k in z0 if t.part_pose(k)[2, 3] - z0[k] > cfg.tangle_rise_m]
+    if risen:
         res.reason = "tangled_lift"
+        res.detail = "lifted along: " + ", ".join(f"part {k}" for k in risen)
         return res
     if t.shaft_touched:
         res.reason = "gripper_shaft_collision"
@@ -398,6 +432,7 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     if slipped() or not (t.parts_touching(0) & t.parts_touching(1)) & {pid}:
         res.reason = "slip_or_drop"
         return res
+    t.drop_others(pid)  # the pile has had its say; carrying and inserting involve the part only
 
     # --- carry A over the shaft, gripper turned straight down ----------------------------
     R_down = downward_frame(T_g0[:3, :3])
@@ -424,12 +459,20 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
         return res
 
     # --- lower onto the shaft ----------------------------------------------------------
+    why = t.move(tcp_for(top + np.array([0, 0, cfg.hover_m])), cfg.carry_speed_m_s, on_carry)
+    if why:
+        res.reason = why
+        return res
+    name, hole = assembly_hole(t.scene.part)
+    T_p = t.part_pose(pid)
+    res.hover_offset_m = float(np.linalg.norm(transform_points(T_p, hole.centre)[:2] - top[:2]))
     T_in = tcp_for(top - np.array([0, 0, cfg.insert_depth_m + cfg.lower_extra_m]))
-    def on_lower(T_cmd):
+
+    def on_lower(p_cmd):
         # a force-limited insertion: the arm stops where the part (or gripper) is blocked
         if t.shaft_touched:
             return "gripper_shaft_collision"
-        return "blocked" if t.pose_error(T_cmd) > cfg.track_tol_m else None
+        return "blocked" if t.pose_error(p_cmd) > cfg.track_tol_m else None
 
     why = t.move(T_in, cfg.lower_speed_m_s, on_lower)
     if why == "blocked":
@@ -438,7 +481,6 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     t.snapshot("insert", top)
 
     # --- judge -------------------------------------------------------------------------
-    name, hole = assembly_hole(t.scene.part)
     T_p = t.part_pose(pid)
     c = transform_points(T_p, hole.centre)
     ax = T_p[:3, :3] @ np.asarray(hole.axis, dtype=np.float64)
@@ -459,6 +501,9 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     else:
         res.reason = "missed_shaft"
     return res
+
+
+_LINKS = {-1: "palm", 0: "finger", 1: "finger"}
 
 
 def _penetrations(t: _Trial) -> list[tuple[int, float]]:

@@ -1,0 +1,254 @@
+"""``funcbin trials``: N trials per rod per method, over a process pool, to tables and a CSV.
+
+A *job* is one (rod, trial index): one pile (settled here from the seed, or a dataset
+frame), its oracle or model masks, then, for each method, an estimate and a physical
+trial on that same pile, so methods are compared on identical scenes. Job j's pile
+depends only on ``(seed, rod index, trial index)`` and every trial starts from a reset
+world, so the table does not depend on the number of workers.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from assembly.config import METHOD_PRESETS, TrialsConfig
+from funcbin.errors import UserError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Job:
+    rod: str
+    rod_index: int
+    trial: int
+    snapshot: bool
+    dataset: str | None = None
+    scene: int | None = None
+    frame: int | None = None
+
+
+@dataclass(frozen=True)
+class Source:
+    """Where masks come from: ``"oracle"`` or a model bundle/checkpoint path."""
+
+    masks: str = "oracle"
+    model: str | None = None
+    objects_model: str | None = None
+
+
+# --------------------------------------------------------------------------- worker state
+
+_STATE: dict = {}
+
+
+def _part(cfg: TrialsConfig, rod: str):
+    """(Part, collision OBJ path, datagen Renderer), cached per worker process."""
+    key = ("part", rod)
+    if key not in _STATE:
+        from datagen.decompose import collision_obj
+        from datagen.render import Renderer
+        from datagen.scene import bin_boxes
+        from labels import load_part
+
+        path = Path(cfg.parts_dir) / f"{rod}.ply"
+        if not path.is_file():
+            raise UserError(f"{path}: part file not found; rods: names of labels/parts/*.ply, "
+                            "or run `make parts`")
+        part = load_part(path)
+        obj = collision_obj(part, cfg.cache_dir)
+        p = cfg.pile
+        _STATE[key] = (part, str(obj), Renderer(part, bin_boxes(p.inner_size_m, p.wall_height_m,
+                                                                p.wall_thickness_m)))
+    return _STATE[key]
+
+
+def _client(cfg: TrialsConfig) -> int:
+    if "client" not in _STATE:
+        from assembly import world
+
+        _STATE["client"] = world.new_client(cfg.trial.timestep_s, cfg.trial.solver_iterations)
+    return _STATE["client"]
+
+
+def _predictor(path: str):
+    key = ("model", path)
+    if key not in _STATE:
+        import infer
+
+        _STATE[key] = infer.load(path)
+    return _STATE[key]
+
+
+def _estimator_cfg(cfg: TrialsConfig, method: str):
+    """The estimator config of ``method``: the YAML, then ``estimator_overrides``, then the
+    method preset (method, weights), each merging into nested keys."""
+    from estimator.config import EstimatorConfig
+    from funcbin.config import from_dict, load_yaml
+
+    data = load_yaml(cfg.estimator) if cfg.estimator else {}
+    for over in (cfg.estimator_overrides, METHOD_PRESETS[method]):
+        data = _merge(data, over)
+    return from_dict(EstimatorConfig, data, source=cfg.estimator or "trials config: estimator_overrides")
+
+
+def _merge(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def model_masks(predictor, depth_m: np.ndarray, est_cfg) -> list[dict]:
+    """Detections of a function model -> the estimator's mask dicts (no part ids)."""
+    det = predictor(depth_m)
+    out = []
+    for lab, score, m in zip(det["labels"], det["scores"], det["masks"], strict=True):
+        if float(score) < est_cfg.min_score:
+            continue
+        c = predictor.category(int(lab))
+        out.append({"category": c["name"], "function": c.get("function", c.get("supercategory")),
+                    "region_class": c.get("region_class"), "mask": np.asarray(m) >= est_cfg.mask_threshold,
+                    "score": float(score), "part_id": None})
+    return out
+
+
+def model_objects(predictor, depth_m: np.ndarray, est_cfg) -> list[dict]:
+    det = predictor(depth_m)
+    return [{"mask": np.asarray(m) >= est_cfg.mask_threshold, "score": float(s), "part_id": None}
+            for s, m in zip(det["scores"], det["masks"], strict=True) if float(s) >= est_cfg.min_score]
+
+
+def _scene_of(cfg: TrialsConfig, job: Job, part, obj, renderer) -> tuple[dict, dict, dict]:
+    """(poses {k: T}, bin spec, maps with depth_m/instance/region/hole/K/T_world_cam)."""
+    from assembly import piles
+
+    if job.dataset is None:
+        rng = np.random.default_rng([cfg.seed, job.rod_index, job.trial])
+        poses = piles.settle_pile(part, obj, cfg.pile, rng)
+        return poses, cfg.pile.bin, piles.render(renderer, poses, cfg.camera)
+    from datagen.io import load_frame
+
+    maps = load_frame(job.dataset, job.scene, job.frame)
+    fr = maps["frame"]
+    removed = {int(k) for k in fr.get("removed", [])}
+    poses = {int(p["id"]): np.asarray(p["T_world_part"], dtype=np.float64) for p in fr["parts"]
+             if int(p["id"]) not in removed}
+    return poses, maps["scene"]["bin"], maps
+
+
+def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], dict]:
+    """One pile, every method. Returns (CSV rows, {"<method>/<grasp|insert>": image})."""
+    from assembly.oracle import oracle_masks
+    from assembly.trial import TrialScene, run_trial
+    from estimator.estimate import estimate
+
+    part, obj, renderer = _part(cfg, job.rod)
+    poses, bin_spec, maps = _scene_of(cfg, job, part, obj, renderer)
+    depth, K, T_wc = maps["depth_m"], maps["K"], maps["T_world_cam"]
+    scene = TrialScene(part, obj, sorted(poses.items()), bin_spec)
+    if source.masks == "oracle":
+        masks, objects = oracle_masks(maps, part)
+    else:
+        masks, objects = None, None
+    rows, images = [], {}
+    for method in cfg.methods:
+        est_cfg = _estimator_cfg(cfg, method)
+        if source.masks != "oracle":
+            masks = model_masks(_predictor(source.model), depth, est_cfg)
+            objects = (model_objects(_predictor(source.objects_model), depth, est_cfg)
+                       if source.objects_model else None)
+        cand, why = None, ""
+        try:
+            est = estimate(depth, K, masks, est_cfg, T_wc, objects=objects,
+                           mask_source="oracle" if source.masks == "oracle" else "model")
+            cand = est["candidates"][0] if est["candidates"] else None
+        except UserError as e:
+            why = str(e)
+            log.debug("%s trial %d %s: no estimate: %s", job.rod, job.trial, method, e)
+        res = run_trial(scene, cand, cfg.trial, cid=_client(cfg), snapshots=job.snapshot)
+        row = {"rod": job.rod, "trial": job.trial, "method": method,
+               "scene": job.scene if job.scene is not None else "", "frame": job.frame if job.frame is not None else "",
+               "parts": len(poses), "estimate_part": cand.get("part_id") if cand else None,
+               **res.row(), "note": why.split(";")[0][:80]}
+        rows.append(row)
+        for name, img in res.images.items():
+            images[f"{method}/{name}"] = img
+    return rows, images
+
+
+def _run_job_star(args):
+    return run_job(*args)
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def dataset_jobs(cfg: TrialsConfig, dataset: str | Path) -> list[Job]:
+    """Jobs over a dataset's frames: for each rod, its (scene, frame 0) in an order the seed
+    shuffles, the first ``trials_per_rod`` of them."""
+    root = Path(dataset)
+    if not (root / "dataset.json").is_file():
+        raise UserError(f"{root}: not a funcbin dataset (no dataset.json); make one with "
+                        "`funcbin dataset` or leave out --dataset to let the trials settle piles")
+    by_rod: dict[str, list[int]] = {}
+    for sj in sorted((root / "scenes").glob("*/scene.json")):
+        s = json.loads(sj.read_text())
+        by_rod.setdefault(s["part"], []).append(int(s["scene"]))
+    jobs = []
+    shown = 0
+    for ri, rod in enumerate(cfg.rods):
+        scenes = by_rod.get(rod, [])
+        if not scenes:
+            raise UserError(f"{root}: no scene of {rod}; it has {', '.join(sorted(by_rod)) or 'none'} "
+                            "(set rods: in the trials config)")
+        order = np.random.default_rng([cfg.seed, ri]).permutation(len(scenes))
+        if len(scenes) < cfg.trials_per_rod:
+            log.warning("%s: only %d scenes of %s for %d trials", root, len(scenes), rod, cfg.trials_per_rod)
+        for i, idx in enumerate(order[: cfg.trials_per_rod]):
+            snap = shown < cfg.snapshots and i == 0
+            shown += snap
+            jobs.append(Job(rod, ri, i, snap, str(root), scenes[int(idx)], 0))
+    return jobs
+
+
+def pile_jobs(cfg: TrialsConfig) -> list[Job]:
+    jobs = []
+    for ri, rod in enumerate(cfg.rods):
+        for i in range(cfg.trials_per_rod):
+            jobs.append(Job(rod, ri, i, False))
+    # pictures: the first trial of each rod, then the second ones, up to ``snapshots``
+    order = sorted(range(len(jobs)), key=lambda j: (jobs[j].trial, jobs[j].rod_index))
+    pick = set(order[: cfg.snapshots])
+    return [Job(j.rod, j.rod_index, j.trial, k in pick) for k, j in enumerate(jobs)]
+
+
+def run_all(cfg: TrialsConfig, source: Source, jobs: list[Job], workers: int) -> tuple[list[dict], list]:
+    """Run ``jobs`` on ``workers`` processes; rows sorted by (rod, trial, method order)."""
+    from tqdm import tqdm
+
+    args = [(cfg, source, j) for j in jobs]
+    results = []
+    if workers <= 1:
+        for a in tqdm(args, desc="trials", unit="pile"):
+            results.append(_run_job_star(a))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+            results = list(tqdm(ex.map(_run_job_star, args), total=len(args), desc="trials", unit="pile"))
+    rows, pictures = [], []
+    for job, (r, imgs) in zip(jobs, results, strict=True):
+        rows.extend(r)
+        if imgs:
+            pictures.append((job, imgs))
+    m_order = {m: i for i, m in enumerate(cfg.methods)}
+    rod_order = {r: i for i, r in enumerate(cfg.rods)}
+    rows.sort(key=lambda r: (rod_order[r["rod"]], r["trial"], m_order[r["method"]]))
+    return rows, pictures
