@@ -7,16 +7,19 @@ checkpoint's ``model_config`` rebuilds the exact network that wrote it.
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+
+from funcbin.errors import UserError
 
 log = logging.getLogger(__name__)
 
+NORMS = ("frozen_bn", "bn", "gn")
 ARCHS = ("maskrcnn_resnet50_fpn_v2", "maskrcnn_resnet50_fpn", "resnet18_fpn", "resnet18_fpn_tiny")
 
 
-class WeightsNotFound(FileNotFoundError):
-    """Pretrained weights were asked for and cannot be found locally."""
+class WeightsNotFound(UserError, FileNotFoundError):
+    """Pretrained weights were asked for and cannot be found locally (no silent fallback)."""
 
 
 @dataclass
@@ -32,12 +35,22 @@ class ModelConfig:
     box_detections_per_img: int = 100
     rpn_batch_size_per_image: int = 256
     box_batch_size_per_image: int = 512
+    # resnet18 backbones: "gn" GroupNorm(32) (batch-size independent, learns from scratch,
+    # the same under DDP), "bn" BatchNorm2d, "frozen_bn" (an identity unless pretrained)
+    norm: str = "gn"
+    # RPN anchor side per FPN level (px at the network's input size); torchvision's
+    # default (32 .. 512) misses the small holes and rings of a downscaled bin image
+    anchor_sizes: list[int] = field(default_factory=lambda: [32, 64, 128, 256, 512])
 
     def __post_init__(self) -> None:
+        if self.norm not in NORMS:
+            raise ValueError(f"model.norm: unknown {self.norm!r}; choose one of {', '.join(NORMS)}")
         if self.arch not in ARCHS:
             raise ValueError(f"model.arch: unknown {self.arch!r}; choose one of {', '.join(ARCHS)}")
         if not 0 <= self.trainable_backbone_layers <= 5:
             raise ValueError("model.trainable_backbone_layers: must be 0..5")
+        if len(self.anchor_sizes) != 5 or any(a <= 0 for a in self.anchor_sizes):
+            raise ValueError("model.anchor_sizes: give 5 positive sizes, one per FPN level (P2..P6)")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -110,19 +123,41 @@ def build_model(cfg: ModelConfig, num_classes: int):
     else:
         from torchvision.ops import misc as misc_nn_ops
 
-        backbone = resnet18(weights=None, norm_layer=misc_nn_ops.FrozenBatchNorm2d)
+        norm_layer = {
+            "frozen_bn": misc_nn_ops.FrozenBatchNorm2d,
+            "bn": torch.nn.BatchNorm2d,
+            "gn": lambda c: torch.nn.GroupNorm(32, c),
+        }[cfg.norm]
+        backbone = resnet18(weights=None, norm_layer=norm_layer)
         if cfg.arch == "resnet18_fpn_tiny":
             # CPU tests: fewer FPN channels and smaller heads
             model = _tiny(_fpn(backbone, cfg.trainable_backbone_layers, 64), num_classes, kw)
         else:
             model = MaskRCNN(_fpn(backbone, cfg.trainable_backbone_layers, 256), num_classes=num_classes, **kw)
 
+    if list(cfg.anchor_sizes) != [32, 64, 128, 256, 512]:
+        from torchvision.models.detection.anchor_utils import AnchorGenerator
+
+        # same 3 aspect ratios a location, so the RPN head's shapes do not change
+        model.rpn.anchor_generator = AnchorGenerator(
+            tuple((int(a),) for a in cfg.anchor_sizes), ((0.5, 1.0, 2.0),) * 5
+        )
+
     path = _resolve_pretrained(cfg.pretrained, cfg.arch)
     if path is not None:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as e:  # pickle/zip errors of a file that is no state dict
+            raise UserError(f"model.pretrained: {path} is not a torch state dict ({type(e).__name__}); "
+                            "give a .pth/.pt file saved with torch.save(model.state_dict())") from None
         state = state.get("model", state) if isinstance(state, dict) else state
+        if not isinstance(state, dict):
+            raise UserError(f"model.pretrained: {path} holds no state dict")
         own = model.state_dict()
         kept = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+        if not kept:
+            raise UserError(f"model.pretrained: no tensor of {path} fits arch {cfg.arch!r}; "
+                            "give weights of the same architecture or set pretrained: none")
         skipped = sorted(k for k in state if k not in kept)
         model.load_state_dict(kept, strict=False)
         log.info("loaded %d tensors from %s (%d skipped: heads sized for other classes)", len(kept), path, len(skipped))

@@ -1,0 +1,275 @@
+"""Our COCO depth datasets as torch Datasets (CONTRACTS.md "Dataset on disk").
+
+``open_split`` checks a folder is one of our datasets and that its categories are the
+taxonomy's; ``DepthCocoDataset`` yields ``(image (3, H, W) float32 in [0, 1], target)``
+in torchvision detection form. Images without annotations are kept: an empty pile or
+a frame where everything was picked is a real input, and torchvision's Mask R-CNN
+trains on empty targets (they only add background to the RPN and box losses).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from funcbin.errors import UserError
+from labels import taxonomy
+
+log = logging.getLogger(__name__)
+
+TASKS = ("functions", "objects")
+
+
+@dataclass
+class AugConfig:
+    """Augmentations that keep depth meaningful. Probabilities in [0, 1]."""
+
+    hflip: float = 0.5
+    vflip: float = 0.5
+    rot90: float = 0.5  # probability of a random 90/180/270 degree rotation
+    depth_noise_m: float = 0.0  # std of Gaussian noise added to valid depths, metres
+    dropout: float = 0.0  # fraction of valid pixels set to "no measurement"
+    scale_jitter: float = 0.0  # image scaled by a factor in [1 - j, 1 + j]
+
+    def __post_init__(self) -> None:
+        for k in ("hflip", "vflip", "rot90", "dropout"):
+            if not 0.0 <= getattr(self, k) <= 1.0:
+                raise ValueError(f"data.aug.{k}: must be in [0, 1]")
+        if self.depth_noise_m < 0:
+            raise ValueError("data.aug.depth_noise_m: must be >= 0")
+        if not 0.0 <= self.scale_jitter < 1.0:
+            raise ValueError("data.aug.scale_jitter: must be in [0, 1)")
+
+
+@dataclass
+class Split:
+    """One split of one dataset, checked: what the Dataset and COCOeval need."""
+
+    root: Path
+    ann_file: Path
+    task: str
+    family: str
+    categories: list[dict]
+    image_ids: list[int]
+    p_min_m: float
+    p_max_m: float
+    coco: object  # pycocotools.coco.COCO
+
+
+def _load_coco(path: Path):
+    from pycocotools.coco import COCO
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        try:
+            return COCO(str(path))
+        except (json.JSONDecodeError, KeyError, TypeError, AssertionError) as e:
+            raise UserError(f"{path}: not a COCO annotation file ({e}); regenerate the dataset") from None
+
+
+def dataset_manifest(root: str | Path) -> dict:
+    """``DATASET/dataset.json``, checked to be ours; UserError naming the folder otherwise."""
+    root = Path(root)
+    manifest = root / "dataset.json"
+    if not manifest.is_file():
+        raise UserError(f"{root}: not a funcbin dataset (no dataset.json); make one with `funcbin dataset`")
+    try:
+        meta = json.loads(manifest.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise UserError(f"{manifest}: not valid JSON ({e.msg}); regenerate the dataset") from None
+    if not isinstance(meta, dict) or meta.get("format") != "funcbin-dataset/1":
+        raise UserError(f"{manifest}: format is not funcbin-dataset/1; regenerate the dataset with `funcbin dataset`")
+    return meta
+
+
+def family_of(meta: dict, categories: list[dict], source: str) -> str:
+    """The part family whose taxonomy categories equal ``categories`` (ids and names)."""
+    got = [(int(c["id"]), str(c["name"])) for c in categories]
+
+    def expected(fam: str) -> list[tuple[int, str]]:
+        return [(c["id"], c["name"]) for c in taxonomy.categories(fam)]
+
+    fam = meta.get("family")
+    if fam is None:  # dataset.json need not name it: the categories do
+        fam = next((f for f in taxonomy.FAMILIES if expected(f) == got), None)
+    if fam not in taxonomy.FAMILIES:
+        raise UserError(f"{source}: categories {[n for _, n in got]} are no known family's "
+                        f"({', '.join(taxonomy.FAMILIES)}); regenerate the dataset")
+    if expected(fam) != got:
+        raise UserError(f"{source}: categories {[n for _, n in got]} differ from labels.taxonomy.categories"
+                        f"({fam!r}) {[n for _, n in expected(fam)]}; regenerate the dataset")
+    return fam
+
+
+def open_split(root: str | Path, task: str, split: str) -> Split:
+    """Check and open ``DATASET/annotations/{task}_{split}.json``."""
+    if task not in TASKS:
+        raise UserError(f"data.task: unknown {task!r}; choose one of {', '.join(TASKS)}")
+    root = Path(root)
+    meta = dataset_manifest(root)
+    ann_file = root / "annotations" / f"{task}_{split}.json"
+    if not ann_file.is_file():
+        raise UserError(f"{ann_file}: split {split!r} has no annotation file; the dataset has "
+                        f"{', '.join(sorted(meta.get('splits', {}))) or 'no splits'}")
+    coco = _load_coco(ann_file)
+    cats = sorted(coco.dataset.get("categories", []), key=lambda c: c["id"])
+    if task == "functions":
+        family = family_of(meta, cats, str(ann_file))
+    else:
+        names = [c["name"] for c in cats]
+        want = taxonomy.object_categories(names) if all(n in taxonomy.FAMILIES for n in names) else None
+        if not cats or want is None or [(c["id"], c["name"]) for c in want] != [(c["id"], c["name"]) for c in cats]:
+            raise UserError(f"{ann_file}: object categories {names} are not labels.taxonomy.object_categories "
+                            "of known families; regenerate the dataset")
+        family = "+".join(names)
+    image_ids = sorted(coco.getImgIds())
+    if not image_ids:
+        raise UserError(f"{ann_file}: split {split!r} has no images; generate more scenes or choose another split")
+    enc = meta.get("encoding") or {}
+    try:
+        p_min, p_max = float(enc["p_min_m"]), float(enc["p_max_m"])
+    except (KeyError, TypeError, ValueError):
+        raise UserError(f"{root / 'dataset.json'}: encoding.p_min_m / p_max_m missing; regenerate the dataset") from None
+    if not p_max > p_min > 0:
+        raise UserError(f"{root / 'dataset.json'}: encoding needs 0 < p_min_m < p_max_m, got {p_min}, {p_max}")
+    return Split(root, ann_file, task, family, [dict(c) for c in cats], image_ids, p_min, p_max, coco)
+
+
+def _boxes_from_masks(masks: np.ndarray) -> np.ndarray:
+    """(N, H, W) bool -> (N, 4) float32 [x0, y0, x1, y1], pixel edges (x1 exclusive)."""
+    out = np.zeros((len(masks), 4), np.float32)
+    for i, m in enumerate(masks):
+        ys = np.flatnonzero(m.any(axis=1))
+        xs = np.flatnonzero(m.any(axis=0))
+        out[i] = (xs[0], ys[0], xs[-1] + 1, ys[-1] + 1)
+    return out
+
+
+def augment(depth_m: np.ndarray, masks: np.ndarray, cfg: AugConfig, rng: np.random.Generator):
+    """Flips, 90-degree rotations, scale jitter, depth noise and dropout.
+
+    ``depth_m`` (H, W) float32 metres with 0 = missing; ``masks`` (N, H, W) uint8. Geometric
+    changes apply to both; noise and dropout to valid depths only. Every random draw is
+    made whatever the probabilities, so one config change does not reshuffle the others.
+    """
+    import cv2
+
+    u = rng.random(4)
+    k = int(rng.integers(1, 4))
+    s = 1.0 + rng.uniform(-1.0, 1.0) * cfg.scale_jitter
+    if u[0] < cfg.hflip:
+        depth_m, masks = depth_m[:, ::-1], masks[:, :, ::-1]
+    if u[1] < cfg.vflip:
+        depth_m, masks = depth_m[::-1], masks[:, ::-1]
+    if u[2] < cfg.rot90:
+        depth_m, masks = np.rot90(depth_m, k), np.rot90(masks, k, axes=(1, 2))
+    depth_m = np.ascontiguousarray(depth_m, dtype=np.float32)
+    masks = np.ascontiguousarray(masks)
+    if cfg.scale_jitter > 0 and abs(s - 1.0) > 1e-3:
+        h, w = depth_m.shape
+        size = (max(8, round(w * s)), max(8, round(h * s)))
+        # nearest keeps "no measurement" pixels from blending into real depths
+        depth_m = cv2.resize(depth_m, size, interpolation=cv2.INTER_NEAREST)
+        if len(masks):
+            masks = np.stack([cv2.resize(m, size, interpolation=cv2.INTER_NEAREST) for m in masks])
+        else:
+            masks = np.zeros((0, size[1], size[0]), np.uint8)
+    valid = depth_m > 0
+    noise = rng.standard_normal(depth_m.shape).astype(np.float32) if cfg.depth_noise_m > 0 else None
+    drop = rng.random(depth_m.shape) < cfg.dropout if cfg.dropout > 0 else None
+    if noise is not None:
+        depth_m = np.where(valid, np.maximum(depth_m + noise * cfg.depth_noise_m, 1e-3), 0).astype(np.float32)
+    if drop is not None:
+        depth_m = np.where(drop, 0, depth_m).astype(np.float32)
+    return depth_m, masks
+
+
+class DepthCocoDataset:
+    """torch Dataset over one split: ``ds[i] -> (image (3, H, W) float32, target dict)``.
+
+    ``target``: ``boxes`` (N, 4) float32 xyxy px, ``labels`` (N,) int64 category ids,
+    ``masks`` (N, H, W) uint8, ``iscrowd`` (N,) int64, ``area`` (N,) float32,
+    ``image_id`` int. Crowd annotations are left out of training targets (COCOeval
+    still sees them in the annotation file). ``repeat`` > 1 lists every image that
+    many times an epoch. Augmentation draws from ``np.random.default_rng([seed, epoch,
+    image_id, copy])``: the same epoch gives the same images in any process, worker or
+    resumed run.
+    """
+
+    def __init__(self, split: Split, channels: str = "depth3", aug: AugConfig | None = None,
+                 seed: int = 0, image_ids: list[int] | None = None, repeat: int = 1):
+        from train.encoding import CHANNELS
+
+        if channels not in CHANNELS:
+            raise UserError(f"data.channels: unknown {channels!r}; choose one of {', '.join(CHANNELS)}")
+        self.split = split
+        self.channels = channels
+        self.aug = aug
+        self.seed = seed
+        self.epoch = 0
+        self.ids = list(split.image_ids if image_ids is None else image_ids)
+        self.repeat = repeat
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.ids) * self.repeat
+
+    def load(self, image_id: int) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+        """(depth_m (H, W) float32, masks (N, H, W) uint8, annotations) before augmentation."""
+        import cv2
+
+        coco = self.split.coco
+        info = coco.imgs[image_id]
+        path = self.split.root / info["file_name"]
+        mm = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if mm is None:
+            raise UserError(f"{path}: missing or unreadable depth image (listed in {self.split.ann_file})")
+        if mm.dtype != np.uint16 or mm.ndim != 2:
+            raise UserError(f"{path}: expected a one-channel uint16 millimetre PNG, got {mm.dtype} {mm.shape}")
+        from funcbin.depth import mm_to_m
+
+        depth_m = mm_to_m(mm)
+        anns = [a for a in coco.imgToAnns.get(image_id, []) if not a.get("iscrowd", 0)]
+        h, w = depth_m.shape
+        if anns:
+            masks = np.stack([coco.annToMask(a) for a in anns]).astype(np.uint8)
+            if masks.shape[1:] != (h, w):
+                raise UserError(f"{self.split.ann_file}: image {image_id} masks are {masks.shape[1:]}, depth is {(h, w)}")
+        else:
+            masks = np.zeros((0, h, w), np.uint8)
+        return depth_m, masks, anns
+
+    def __getitem__(self, i: int):
+        import torch
+
+        from train.encoding import encode
+
+        image_id = self.ids[i % len(self.ids)]
+        depth_m, masks, anns = self.load(image_id)
+        labels = np.array([a["category_id"] for a in anns], np.int64)
+        if self.aug is not None:
+            rng = np.random.default_rng([self.seed, self.epoch, image_id, i // len(self.ids)])
+            depth_m, masks = augment(depth_m, masks, self.aug, rng)
+        keep = masks.any(axis=(1, 2))
+        masks, labels = masks[keep], labels[keep]
+        image = encode(torch.from_numpy(depth_m), self.split.p_min_m, self.split.p_max_m, self.channels)
+        target = {
+            "boxes": torch.from_numpy(_boxes_from_masks(masks)).reshape(-1, 4),
+            "labels": torch.from_numpy(labels),
+            "masks": torch.from_numpy(masks),
+            "iscrowd": torch.zeros(len(labels), dtype=torch.int64),
+            "area": torch.from_numpy(masks.sum(axis=(1, 2), dtype=np.float32)),
+            "image_id": int(image_id),
+        }
+        return image, target
+
+
+def collate(batch):
+    return tuple(zip(*batch, strict=True))
