@@ -1,0 +1,66 @@
+"""`funcbin trials`: the same seed gives the same table, whatever the pool; bad input is one line."""
+
+from __future__ import annotations
+
+import pytest
+
+from funcbin.cli import main
+
+SMALL = """\
+seed: 7
+trials_per_rod: 1
+rods: [rod_A]
+methods: [fc, baseline]
+snapshots: 1
+workers: 1
+cache_dir: {cache}
+pile: {{parts_min: 3, parts_max: 3}}
+camera: {{width: 320, height: 240, fx_px: 290.0, height_m: 0.75}}
+"""
+
+
+@pytest.fixture(scope="module")
+def small_config(tmp_path_factory):
+    d = tmp_path_factory.mktemp("trials")
+    p = d / "small.yaml"
+    p.write_text(SMALL.format(cache=d / "hulls"))
+    return p
+
+
+def test_same_seed_same_table_serial_or_pool(small_config, tmp_path):
+    from assembly.main import trials
+
+    a = trials(small_config, out=tmp_path / "a", workers=1)
+    b = trials(small_config, out=tmp_path / "b", workers=2)
+    for name in ("tables.md", "trials.csv", "config.json"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+    assert (tmp_path / "a" / "trials.png").is_file()
+    rows = a["rows"]
+    assert [(r["rod"], r["trial"], r["method"]) for r in rows] == [("rod_A", 0, "fc"), ("rod_A", 0, "baseline")]
+    assert all(r["success"] in (0, 1) and (r["success"] == 1) == (r["reason"] == "") for r in rows)
+    text = (tmp_path / "a" / "tables.md").read_text()
+    assert "Table 1" in text and "Table 2" in text and "| rod A |" in text
+    assert b["means"] == a["means"]
+
+
+def test_cli_bad_config_key_is_one_line_and_writes_nothing(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("trials_per_rods: 3\n")
+    rc = main(["trials", "--config", str(bad), "--oracle", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and "trials_per_rods" in err and "trials_per_rod" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_unknown_method_and_missing_dataset(tmp_path, capsys):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("methods: [fc, magic]\n")
+    assert main(["trials", "--config", str(cfg), "--oracle", "--out", str(tmp_path / "o")]) == 2
+    assert "magic" in capsys.readouterr().err
+    cfg.write_text("rods: [rod_A]\n")
+    rc = main(["trials", "--config", str(cfg), "--oracle", "--dataset", str(tmp_path / "nope"),
+               "--out", str(tmp_path / "o")])
+    assert rc == 2
+    assert "dataset.json" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
