@@ -50,8 +50,8 @@ class DropConfig:
     each settled before the next."""
 
     margin_m: float = 0.005
-    orientation: str = "uniform"
-    max_tilt_deg: float = 30.0
+    orientation: str = "flat"
+    max_tilt_deg: float = 45.0
     gap_m: float = 0.002
     waves: int = 1
 
@@ -75,7 +75,7 @@ class PhysicsConfig:
     sectors: int = 8
     cache_dir: str = ".cache/funcbin/collision"
     penetration_tol_m: float = 0.002
-    floor_tol_m: float = 0.001
+    floor_tol_m: float = 0.002
     wall_tol_m: float = 0.002
     max_attempts: int = 20
 

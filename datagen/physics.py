@@ -38,11 +38,11 @@ class SimParams:
 
     def __post_init__(self):
         if not 0 < self.time_step_s <= 1.0 / 60:
-            raise ValueError("physics.time_step_s: must be in (0, 1/60]; 1/240 is measured safe")
+            raise ValueError("physics.sim.time_step_s: must be in (0, 1/60]; 1/240 is measured safe")
         if self.solver_iterations < 1:
-            raise ValueError("physics.solver_iterations: must be >= 1")
+            raise ValueError("physics.sim.solver_iterations: must be >= 1")
         if self.collision_margin_m < 0:
-            raise ValueError("physics.collision_margin_m: must be >= 0")
+            raise ValueError("physics.sim.collision_margin_m: must be >= 0")
 
 
 def load_part_body(
@@ -302,7 +302,7 @@ class SettleParams:
     in place; its poses at the cap are written), otherwise it is drawn again.
     """
 
-    max_steps: int = 1200
+    max_steps: int = 720
     lin_tol_m_s: float = 0.01
     ang_tol_rad_s: float = 0.1
     window: int = 12
@@ -352,27 +352,32 @@ def spawn_clear(sim: Sim, body: int, others, R: np.ndarray, xy: np.ndarray, z0_m
 
 
 def pile_faults(sim: Sim, bodies, hull_vertices: np.ndarray, inner_size_m, wall_height_m: float,
-                floor_tol_m: float = 0.001, wall_tol_m: float = 0.002,
+                floor_tol_m: float = 0.002, wall_tol_m: float = 0.002,
                 penetration_tol_m: float = 0.002) -> tuple[str | None, dict]:
     """Why a settled pile must not be written, or None; and the measured figures.
 
     ``hull_vertices`` (N, 3): the part's convex-hull vertices, part frame. Reasons:
-    ``below_floor`` (a vertex below z = -floor_tol), ``left_bin`` (a vertex outside the
-    inner walls by more than wall_tol, or a part wholly above the wall top),
+    ``below_floor`` (a vertex below z = -floor_tol), ``left_bin`` (the part's origin
+    outside the inner walls, a vertex inside a wall -- outside the inner walls by more
+    than wall_tol below the wall top --, or the part wholly above the wall top; a rod
+    leaning on the rim with its tip over the wall is in the bin),
     ``interpenetration`` (two parts overlap deeper than penetration_tol).
     """
-    hx, hy = inner_size_m[0] / 2 + wall_tol_m, inner_size_m[1] / 2 + wall_tol_m
+    hx, hy = inner_size_m[0] / 2, inner_size_m[1] / 2
     min_z, max_out = np.inf, 0.0
     reason = None
     for b in bodies:
         T = sim.pose(b)
         v = hull_vertices @ T[:3, :3].T + T[:3, 3]
         min_z = min(min_z, float(v[:, 2].min()))
-        out = max(float(np.abs(v[:, 0]).max() - hx), float(np.abs(v[:, 1]).max() - hy), 0.0)
+        below_top = v[:, 2] < wall_height_m - wall_tol_m
+        out_v = np.maximum(np.abs(v[:, 0]) - hx, np.abs(v[:, 1]) - hy)
+        out = float(max(out_v[below_top].max(initial=0.0), 0.0))
         max_out = max(max_out, out)
+        origin_out = abs(T[0, 3]) > hx or abs(T[1, 3]) > hy
         if reason is None and v[:, 2].min() < -floor_tol_m:
             reason = "below_floor"
-        if reason is None and (out > 0 or v[:, 2].min() > wall_height_m):
+        if reason is None and (origin_out or out > wall_tol_m or v[:, 2].min() > wall_height_m):
             reason = "left_bin"
     pen, _ = sim.max_penetration(bodies)
     if reason is None and pen > penetration_tol_m:

@@ -1,0 +1,36 @@
+# The default dataset (`make dataset`): rods A-D, one rod type per scene (paper 5.1),
+# 10-15 rods a pile, 640x480 depth. 40 piles x 4 views x 2 picking states = 320 frames:
+# a few minutes on 2 cores. Every key not given here keeps its default (docs/datagen.md).
+parts: [rod_A, rod_B, rod_C, rod_D]
+parts_per_scene: [10, 15]
+scenes: 40
+seed: 0
+views_per_pile: 4
+picking_steps: 1
+splits: {train: 0.8, val: 0.1, test: 0.1}
+min_visible_px: 100
+torchvision_compatible: false
+bin:
+  inner_size_m: [0.40, 0.30]
+  wall_height_m: 0.12
+  wall_thickness_m: 0.05
+  floor_thickness_m: 0.05
+drop:
+  orientation: flat
+  max_tilt_deg: 45.0
+  margin_m: 0.005
+  gap_m: 0.002
+  waves: 1
+camera:
+  width: 640
+  height: 480
+  fx: 615.0
+  fy: 615.0
+  height_m: 0.70
+  jitter_m: 0.02
+  target_jitter_m: 0.01
+encoding:
+  p_min_m: 0.45
+  p_max_m: 0.80
+sensor:
+  enabled: false
