@@ -274,7 +274,10 @@ def load_checked_part(name: str, source: str = "config"):
     key = str(path.resolve())
     if key in _PART_CACHE:
         return _PART_CACHE[key]
-    part = labels.load_part(path)
+    try:
+        part = labels.load_part(path)
+    except UserError as e:
+        raise UserError(f"{source}: parts: {e}") from None
     errors = [f for f in labels.check_part(part) if f.level == "error"]
     if errors:
         raise UserError(f"{source}: parts: {path} fails `funcbin parts check`: {errors[0].message}")
