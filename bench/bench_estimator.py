@@ -1,9 +1,17 @@
-"""Benchmark: ms for one 640x480 scene with 15 flat rods, 8 jaw orientations, one core.
+"""Benchmarks of the estimator; they print figures, they are not tests.
 
-Target (issue 6): < 100 ms for the whole estimate (function method), after the first
-call (imports). Prints the median of several runs for both methods.
+Speed (issue 6 target: < 100 ms on one core): one 640x480 analytic scene of flat rods
+(``estimator.synthetic``), 8 jaw orientations, both methods, median of several runs
+after a warm-up call:
 
     .venv/bin/python bench/bench_estimator.py [--parts 15] [--repeat 7]
+
+Accuracy on physics piles (``--piles N``): N piles per rod dropped and settled with
+datagen's physics and rendered with its label renderer (through ``assembly.piles``,
+as the trials do), optionally with the sensor model (``--sensor``); oracle masks
+(``assembly.oracle``); ground truth from the poses. Prints the estimate-eval table:
+
+    .venv/bin/python bench/bench_estimator.py --piles 10 --sensor
 """
 
 from __future__ import annotations
@@ -19,6 +27,8 @@ import numpy as np  # noqa: E402
 
 
 def scene(n_parts: int, seed: int = 0):
+    """Depth, K, function masks and object masks of ``n_parts`` flat rods in a pile
+    (four layers, random positions and yaws)."""
     from estimator import synthetic as S
 
     rng = np.random.default_rng([seed, n_parts])
@@ -37,32 +47,106 @@ def scene(n_parts: int, seed: int = 0):
     return depth, K, masks, objects
 
 
-def main() -> None:
-    import cv2
-
+def speed(n_parts: int, repeat: int) -> None:
     from estimator.config import EstimatorConfig
     from estimator.estimate import estimate
 
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--parts", type=int, default=15)
-    ap.add_argument("--repeat", type=int, default=7)
-    args = ap.parse_args()
-    cv2.setNumThreads(1)
-    depth, K, masks, objects = scene(args.parts)
+    depth, K, masks, objects = scene(n_parts)
     for method in ("function", "baseline"):
         cfg = EstimatorConfig(method=method)
         estimate(depth, K, masks, cfg, objects=objects)  # warm-up: imports
         times = []
-        for _ in range(args.repeat):
+        for _ in range(repeat):
             t = time.perf_counter()
             est = estimate(depth, K, masks, cfg, objects=objects)
             times.append((time.perf_counter() - t) * 1e3)
         print(
-            f"{method:8s}: {np.median(times):6.1f} ms median of {args.repeat} "
-            f"(min {min(times):.1f}) for 640x480, {args.parts} parts, {len(masks)} masks, "
-            f"{cfg.graspability.orientations} orientations, "
-            f"{len(est['candidates'])} candidates"
+            f"{method:8s}: {np.median(times):6.1f} ms median of {repeat} "
+            f"(min {min(times):.1f}) for 640x480, {n_parts} parts, {len(masks)} masks, "
+            f"{cfg.graspability.orientations} orientations, {len(est['candidates'])} candidates"
         )
+
+
+def piles(n: int, rods: list[str], sensor: bool, seed: int) -> None:
+    from assembly import piles as ap
+    from assembly.config import CameraConfig, PileConfig
+    from assembly.oracle import oracle_masks
+    from datagen.decompose import collision_obj
+    from datagen.render import Renderer
+    from datagen.scene import bin_boxes
+    from datagen.sensor import SensorConfig, apply
+    from estimator import evaluate as ev
+    from estimator.config import EstimatorConfig
+    from estimator.estimate import estimate
+    from funcbin.errors import UserError
+    from labels import load_part, taxonomy
+
+    pile_cfg, cam = PileConfig(), CameraConfig()
+    rows: dict[str, list] = {"function": [], "baseline": []}
+    ms: dict[str, list] = {"function": [], "baseline": []}
+    for ri, rod in enumerate(rods):
+        part = load_part(f"labels/parts/{rod}.ply")
+        obj = str(collision_obj(part, ".cache/funcbin/hulls"))
+        renderer = Renderer(
+            part, bin_boxes(pile_cfg.inner_size_m, pile_cfg.wall_height_m, pile_cfg.wall_thickness_m)
+        )
+        hole = next(r for r in part.regions if r.name == part.meta.get("assembly_region"))
+        cat = {r.id: taxonomy.category_id(part.family, r.function, r.region_class) for r in part.regions}
+        for t in range(n):
+            poses = ap.settle_pile(part, obj, pile_cfg, np.random.default_rng([seed, ri, t]))
+            maps = ap.render(renderer, poses, cam)
+            masks, objects = oracle_masks(maps, part)
+            K, T = maps["K"], maps["T_world_cam"]
+            depth = maps["depth_m"]
+            if sensor:
+                rng = np.random.default_rng([seed + 1, ri, t])
+                depth = apply(depth, maps["normal_cam"], SensorConfig(enabled=True), rng, K)
+            inst, region = np.asarray(maps["instance"]), np.asarray(maps["region"])
+            function = np.zeros(region.shape, np.uint8)
+            for rid, c in cat.items():
+                function[(region == rid + 1) & (inst > 0)] = c
+            Tcw = np.linalg.inv(T)
+            holes = []
+            for k, P in poses.items():
+                Tcp = Tcw @ P
+                c = Tcp[:3, :3] @ hole.hole.centre + Tcp[:3, 3]
+                a = Tcp[:3, :3] @ hole.hole.axis
+                away = a if a[2] > 0 else -a
+                holes.append({"part": k, "top": c - away * hole.hole.depth_m / 2, "axis": a,
+                              "radius": hole.hole.diameter_m / 2})
+            truth = {"holes": holes, "grasp_ids": {taxonomy.category_id(part.family, "grasping", None)},
+                     "instance": inst, "function": function, "K": K}
+            for method in rows:
+                t0 = time.perf_counter()
+                try:
+                    est = estimate(depth, K, masks, EstimatorConfig(method=method), T, objects=objects)
+                except UserError as e:
+                    rows[method].append({"metrics": None, "error": str(e)})
+                    continue
+                ms[method].append((time.perf_counter() - t0) * 1e3)
+                m = ev.score_candidate(est["candidates"][0], truth) if est["candidates"] else None
+                rows[method].append({"metrics": m, "error": None if m else "no candidate"})
+    print(f"{n} piles per rod of {', '.join(rods)}; sensor model {'on' if sensor else 'off'}; "
+          f"median ms per estimate: " + ", ".join(f"{k} {np.median(v):.1f}" for k, v in ms.items()))
+    print(ev.markdown_table({m: ev.summarise(r) for m, r in rows.items()}, "oracle"), end="")
+
+
+def main() -> None:
+    import cv2
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--parts", type=int, default=15)
+    ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--piles", type=int, default=0, help="physics piles per rod (accuracy)")
+    ap.add_argument("--rods", default="rod_A,rod_B,rod_C,rod_D")
+    ap.add_argument("--sensor", action="store_true", help="apply datagen's sensor model")
+    ap.add_argument("--seed", type=int, default=7)
+    args = ap.parse_args()
+    cv2.setNumThreads(1)
+    if args.piles:
+        piles(args.piles, args.rods.split(","), args.sensor, args.seed)
+    else:
+        speed(args.parts, args.repeat)
 
 
 if __name__ == "__main__":

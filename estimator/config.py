@@ -106,6 +106,9 @@ class EstimatorConfig:
     min_region_px: int = 30  # regions (and holes) smaller than this are ignored
     plane_inlier_m: float = 0.003  # ring top-surface inliers for the circle fit
     same_object_fraction: float = 0.5  # object_recog: share of a region inside the object mask
+    # action regions seen more obliquely than this (normal vs viewing ray) are left out:
+    # their planes and hole centres are unreliable (the paper's most common failure)
+    max_tilt_deg: float = 60.0
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -118,6 +121,8 @@ class EstimatorConfig:
             raise ValueError("mask_threshold: must be in [0, 1]")
         if self.min_region_px < 1:
             raise ValueError("min_region_px: must be >= 1")
+        if not 0 < self.max_tilt_deg <= 90:
+            raise ValueError("max_tilt_deg: must be in (0, 90] (90 = keep every region)")
         if not 0 < self.same_object_fraction <= 1:
             raise ValueError("same_object_fraction: must be in (0, 1]")
 

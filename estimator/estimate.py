@@ -190,7 +190,16 @@ def function_regions(depth, K, masks, cfg: EstimatorConfig):
             r = surface_region(i, fn, cls, mask, depth, K, cfg.min_region_px, part, score)
             if r is not None:
                 action.append(r)
+    if cfg.max_tilt_deg < 90:
+        cos_max = np.cos(np.radians(cfg.max_tilt_deg))
+        action = [x for x in action if _view_cos(x.action_point, x.normal) >= cos_max]
     return grasping, action
+
+
+def _view_cos(point: np.ndarray, normal: np.ndarray) -> float:
+    """cos of the angle between a surface normal and the direction back to the camera."""
+    p = np.asarray(point, dtype=np.float64)
+    return float(-(p @ normal) / max(np.linalg.norm(p), 1e-9))
 
 
 def _estimate_function(depth, K, masks, cfg, T_world_cam, objects):
@@ -283,12 +292,14 @@ def _estimate_baseline(depth, K, cfg, T_world_cam, objects):
             continue
         # hole detection: the most visible hole inside the part's mask
         hole = None
+        cos_max = np.cos(np.radians(cfg.max_tilt_deg))
         for hm in inner_components(mask, cfg.min_region_px):
             hole = hole_region(
                 i, None, mask, hm, depth, K, cfg.plane_inlier_m, cfg.action_point, o.get("part_id")
             )
-            if hole is not None:
+            if hole is not None and _view_cos(hole.action_point, hole.normal) >= cos_max:
                 break
+            hole = None
         if hole is None:
             continue
         peak = graspability(depth, K, mask, cfg.gripper, cfg.graspability, box)

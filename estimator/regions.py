@@ -161,7 +161,8 @@ def hole_region(
     sl = (slice(r0, r1), slice(c0, c1))
     h_c = hole[sl]
     near = cv2.distanceTransform((~h_c).astype(np.uint8), cv2.DIST_L2, 3) <= r_px
-    ring_c = surround[sl] & (depth[sl] > 0) & near
+    ring_all = surround[sl] & near
+    ring_c = ring_all & (depth[sl] > 0)
     if ring_c.sum() < 6:
         return None
     cloud = crop_cloud(depth, K, box)
@@ -170,8 +171,10 @@ def hole_region(
     top = np.zeros_like(ring_c)
     top[ring_c] = inl
 
-    # the hole plus whatever non-top pixels (bore wall) join it: its rim is the top's inner edge
-    inner = ((ring_c & ~top) | h_c).astype(np.uint8)
+    # the hole plus whatever non-top pixels join it (the bore wall, and pixels without a
+    # measurement: a sensor drops those at the rim's depth jump): its rim is the top's
+    # inner edge
+    inner = ((ring_all & ~top) | h_c).astype(np.uint8)
     _, lab = cv2.connectedComponents(inner, connectivity=8)
     ids = np.unique(lab[h_c])
     inner_m = np.isin(lab, ids[ids > 0])

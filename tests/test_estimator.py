@@ -245,3 +245,14 @@ def test_shipped_configs_load():
     cfgs = {f.stem: load_config(f) for f in files}
     assert cfgs["default"] == EstimatorConfig()  # the file spells out the defaults
     assert cfgs["paper"].weights.w3 == 1.0 and cfgs["baseline"].method == "baseline"
+
+
+def test_obliquely_seen_holes_are_left_out():
+    # a flat rod near the image corner is seen 25 deg off its normal: kept at the
+    # default 60 deg, left out at 20 deg (the paper's failure: surfaces not facing the sensor)
+    rod = S.FlatRod((-0.33, -0.22), 0.0, 0.785)
+    depth, _, _, masks, _ = _scene([rod])
+    c = estimate(depth, K, masks, EstimatorConfig())["candidates"][0]
+    assert np.linalg.norm(np.array(c["A"]["position_cam"]) - rod.big_centre) < 1.5e-3
+    with pytest.raises(UserError, match="no action region"):
+        estimate(depth, K, masks, EstimatorConfig(max_tilt_deg=20.0))
