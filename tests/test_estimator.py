@@ -9,6 +9,7 @@ from estimator.estimate import estimate
 from funcbin import depth as fdepth
 from funcbin.errors import UserError
 from funcbin.io import dumps_json
+from labels import taxonomy
 
 K = S.camera_K()
 
@@ -256,3 +257,32 @@ def test_obliquely_seen_holes_are_left_out():
     assert np.linalg.norm(np.array(c["A"]["position_cam"]) - rod.big_centre) < 1.5e-3
     with pytest.raises(UserError, match="no action region"):
         estimate(depth, K, masks, EstimatorConfig(max_tilt_deg=20.0))
+
+
+def test_model_detections_become_masks_with_taxonomy_functions():
+    from estimator.sources import model_masks, model_objects
+
+    depth, _, _, masks, objects = _scene([ROD])
+    cats = {c["name"]: c for c in taxonomy.categories("connecting_rod")}
+
+    class FakePredictor:  # what infer.load returns: categories + __call__(depth) -> dict
+        categories = [{"id": c["id"], "name": c["name"]} for c in cats.values()]
+
+        def __call__(self, d):
+            ms = [m for m in masks if m["function"] != "action"] + [{"category": "grasping", "mask": masks[0]["mask"]}]
+            return {
+                "labels": np.array([cats[m["category"]]["id"] for m in ms]),
+                "scores": np.array([0.9] * (len(ms) - 1) + [0.3]),  # the last one is below min_score
+                "masks": np.stack([m["mask"].astype(np.float32) * 0.8 for m in ms]),
+                "boxes": np.zeros((len(ms), 4)),
+            }
+
+    got = model_masks(FakePredictor(), depth, 0.5, 0.5)
+    assert [(m["function"], m["region_class"]) for m in got] == [
+        ("grasping", None), ("action_assist", "big_end"), ("action_assist", "small_end")]
+    assert all(m["part_id"] is None and m["mask"].dtype == bool for m in got)
+    c = estimate(depth, K, got, EstimatorConfig())["candidates"][0]
+    assert np.linalg.norm(np.array(c["A"]["position_cam"]) - ROD.big_centre) < 1.5e-3
+    assert c["part_id"] is None
+    objs = model_objects(FakePredictor(), depth, 0.5, 0.95)
+    assert objs == []
