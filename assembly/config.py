@@ -19,6 +19,7 @@ METHOD_PRESETS: dict[str, dict] = {
     "fc_or": {"method": "function", "weights": {"w1": 1.0, "w2": 5.0, "w3": 1.0}},  # ours
     "fc": {"method": "function", "weights": {"w1": 1.0, "w2": 5.0, "w3": 0.0}},
     "or": {"method": "function", "weights": {"w1": 0.0, "w2": 0.0, "w3": 1.0}},
+    "gt": {},  # no estimator: true G and A of a flat, unoccluded rod (assembly.groundtruth)
 }
 
 

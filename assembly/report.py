@@ -21,6 +21,7 @@ METHOD_TITLES = {
     "fc_or": "With function (ours: FC + OR)",
     "fc": "FC only (w3 = 0)",
     "or": "OR only (w1 = w2 = 0, w3 = 1)",
+    "gt": "True G and A (no clutter check)",
 }
 
 
@@ -58,7 +59,7 @@ def _label(rod: str) -> str:
 
 def table1(rows: list[dict], rods: list[str], methods: list[str]) -> str:
     """Rods as rows, baseline and ours as columns (the paper's Table 1)."""
-    cols = [m for m in ("baseline", "fc_or") if m in methods]
+    cols = [m for m in ("baseline", "fc_or", "gt") if m in methods]
     if not cols:
         return ""
     r = rates(rows, rods, cols)

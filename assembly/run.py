@@ -158,6 +158,14 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
         masks, objects = None, None
     rows, images = [], {}
     for method in cfg.methods:
+        if method == "gt":
+            from assembly.groundtruth import ground_truth_candidate
+
+            cand = ground_truth_candidate(part, poses, maps, bin_spec)
+            res = run_trial(scene, cand, cfg.trial, cid=_client(cfg), snapshots=job.snapshot)
+            rows.append(_row(job, method, poses, cand, res, ""))
+            images.update({f"{method}/{n}": im for n, im in res.images.items()})
+            continue
         est_cfg = _estimator_cfg(cfg, method)
         if source.masks != "oracle":
             masks = model_masks(_predictor(source.model), depth, est_cfg)
@@ -172,14 +180,17 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
             why = str(e)
             log.debug("%s trial %d %s: no estimate: %s", job.rod, job.trial, method, e)
         res = run_trial(scene, cand, cfg.trial, cid=_client(cfg), snapshots=job.snapshot)
-        row = {"rod": job.rod, "trial": job.trial, "method": method,
-               "scene": job.scene if job.scene is not None else "", "frame": job.frame if job.frame is not None else "",
-               "parts": len(poses), "estimate_part": cand.get("part_id") if cand else None,
-               **res.row(), "note": why.split(";")[0][:80]}
-        rows.append(row)
-        for name, img in res.images.items():
-            images[f"{method}/{name}"] = img
+        rows.append(_row(job, method, poses, cand, res, why))
+        images.update({f"{method}/{n}": im for n, im in res.images.items()})
     return rows, images
+
+
+def _row(job: Job, method: str, poses: dict, cand: dict | None, res, why: str) -> dict:
+    return {"rod": job.rod, "trial": job.trial, "method": method,
+            "scene": "" if job.scene is None else job.scene,
+            "frame": "" if job.frame is None else job.frame,
+            "parts": len(poses), "estimate_part": cand.get("part_id") if cand else None,
+            **res.row(), "note": why.split(";")[0][:80]}
 
 
 def _run_job_star(args):

@@ -65,7 +65,8 @@ class TrialConfig:
     finger_depth_m: float = 0.010  # fingertips go this far past G (when G has no insertion_m)
     opening_margin_m: float = 0.02  # open to the estimate's opening plus this (capped at stroke)
     approach_speed_m_s: float = 0.2
-    approach_force_limit_n: float = 20.0  # summed normal force on the pile during approach
+    approach_force_limit_n: float = 50.0  # summed normal force on the pile during approach
+    # (an arm's protective stop; brushing past a neighbour is allowed, landing on one is not)
     track_tol_m: float = 0.006  # a pose the arm cannot reach within this is blocked
     close_time_s: float = 0.7
     min_gap_m: float = 0.002  # closed further than this: nothing was grasped
