@@ -64,3 +64,22 @@ def test_cli_unknown_method_and_missing_dataset(tmp_path, capsys):
     assert rc == 2
     assert "dataset.json" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_trials_on_dataset_frames(tiny_dataset, tmp_path):
+    """--dataset: the piles are the dataset's frames (its poses, depth and label maps)."""
+    import json
+
+    from assembly.main import trials
+    from assembly.trial import REASONS
+
+    cfg = tmp_path / "d.yaml"
+    cfg.write_text(f"trials_per_rod: 1\nrods: [rod_B]\nmethods: [fc]\nworkers: 1\nsnapshots: 0\n"
+                   f"cache_dir: {tmp_path / 'hulls'}\n")
+    out = trials(cfg, out=tmp_path / "o", dataset=tiny_dataset)
+    (row,) = out["rows"]
+    scenes = {json.loads(p.read_text())["scene"]: json.loads(p.read_text())["part"]
+              for p in (tiny_dataset / "scenes").glob("*/scene.json")}
+    assert scenes[row["scene"]] == "rod_B" and row["frame"] == 0
+    assert row["success"] == 1 or row["reason"] in REASONS
+    assert "dataset" in (tmp_path / "o" / "tables.md").read_text()
