@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import logging
 import math
 from dataclasses import dataclass
@@ -142,7 +143,7 @@ def export(
     import torch
     import torchvision
 
-    from funcbin.io import atomic_write, dumps_json, write_text
+    from funcbin.io import dumps_json, write_bytes, write_text
     from infer.build import eager_from_checkpoint
     from infer.data import sample_depths, synthetic_depths
 
@@ -166,7 +167,7 @@ def export(
     roi = eager.model.roi_heads
     parity = check_parity(eager, scripted, depths, tol, float(roi.score_thresh), int(roi.detections_per_img))
     parity.update({"source": source, "tolerance": {"box_px": tol.box_px, "score": tol.score, "mask_iou": tol.mask_iou}})
-    log.info(
+    log.debug(
         "parity on %d %s samples: %d detections matched, max box diff %.2g px, max score diff %.2g, min mask IoU %.4f",
         len(depths), source, parity["detections"], parity["box_px"], parity["score"], parity["mask_iou"],
     )
@@ -194,11 +195,11 @@ def export(
         info["image_size"] = dict(info["image_size"], height=int(h), width=int(w))
     text = dumps_json(_plain(info))
 
-    def save(tmp: Path) -> None:
-        with quiet_torchscript():
-            scripted.save(str(tmp))
-
-    atomic_write(out, save)
+    # through a buffer: saving to a path names the archive after the (random) temp file
+    buf = io.BytesIO()
+    with quiet_torchscript():
+        torch.jit.save(scripted, buf)
+    write_bytes(out, buf.getvalue())
     write_text(out.with_suffix(".json"), text)
-    log.info("wrote %s and %s", out, out.with_suffix(".json"))
+    log.debug("wrote %s and %s", out, out.with_suffix(".json"))
     return info
