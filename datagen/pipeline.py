@@ -37,13 +37,19 @@ from datagen.config import (
 from funcbin import __version__
 from funcbin.config import to_dict
 from funcbin.errors import UserError
-from funcbin.io import dumps_json, write_json
+from funcbin.io import dumps_json, write_json, write_text
 
 log = logging.getLogger(__name__)
 
 FORMAT = "funcbin-dataset/1"
 SCENE_RECORDS = "annotations.json"
 RUN_CONFIG = "config.json"  # written first: the resolved config a partial folder belongs to
+
+
+def compact_json(obj) -> str:
+    """Sorted keys, no whitespace: same object, same bytes, and json's C encoder (the
+    indented canonical form goes through the pure-Python one, ~10x slower on COCO)."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False) + "\n"
 
 
 def scene_dir_name(i: int) -> str:
@@ -340,7 +346,7 @@ def write_scene(out_dir: Path, i: int, scene_json: dict, records: dict, files: d
     try:
         for fname, data in files.items():
             (tmp / fname).write_bytes(data)
-        (tmp / SCENE_RECORDS).write_text(dumps_json(records), encoding="utf-8")
+        (tmp / SCENE_RECORDS).write_text(compact_json(records), encoding="utf-8")
         (tmp / "scene.json").write_text(dumps_json(scene_json), encoding="utf-8")
         if final.exists():
             shutil.rmtree(final)
@@ -528,8 +534,10 @@ def finalize(out_dir: str | Path, cfg: DatasetConfig) -> Path:
         counts["images"][split] = len(images)
         counts["function_annotations"][split] = len(fns)
         counts["object_annotations"][split] = len(objs)
-        write_json(out_dir / "annotations" / f"functions_{split}.json", coco.build(images, fns, categories))
-        write_json(out_dir / "annotations" / f"objects_{split}.json", coco.build(images, objs, object_categories))
+        write_text(out_dir / "annotations" / f"functions_{split}.json",
+                   compact_json(coco.build(images, fns, categories)))
+        write_text(out_dir / "annotations" / f"objects_{split}.json",
+                   compact_json(coco.build(images, objs, object_categories)))
     counts["redraws"] = dict(sorted(counts["redraws"].items()))
     counts["pick_stops"] = dict(sorted(counts["pick_stops"].items()))
     from datagen.scene import bin_boxes

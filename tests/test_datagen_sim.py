@@ -216,3 +216,24 @@ def test_one_rod_lying_flat_action_point_is_the_hole_centre(tmp_path):
         p = T_wc[:3, 3] + s * ray
         assert np.linalg.norm(p[:2] - c_w[:2]) < 0.001
     assert sj["parts"][0]["id"] == 1
+
+
+def test_rotation_quaternion_round_trip_including_half_turns():
+    rng = np.random.default_rng(0)
+    rots = [scene.random_rotation(rng) for _ in range(200)]
+    rots += [np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])]
+    for R in rots:
+        q = scene.matrix_to_quat(R)
+        assert q[3] >= 0 and np.linalg.norm(q) == pytest.approx(1.0)
+        assert np.allclose(scene.quat_to_matrix(q), R, atol=1e-12)
+    # a quarter turn about z is (0, 0, sin 45, cos 45)
+    Rz = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    assert np.allclose(scene.matrix_to_quat(Rz), [0, 0, np.sqrt(0.5), np.sqrt(0.5)])
+
+
+def test_look_at_camera_sees_target_on_its_axis():
+    T = scene.look_at([0.1, 0.0, 0.7], [0.0, 0.0, 0.0])
+    R = T[:3, :3]
+    assert np.allclose(R.T @ R, np.eye(3)) and np.linalg.det(R) == pytest.approx(1.0)
+    target_cam = R.T @ (np.zeros(3) - T[:3, 3])
+    assert np.allclose(target_cam[:2], 0, atol=1e-12) and target_cam[2] > 0
