@@ -113,14 +113,16 @@ def model_masks(predictor, depth_m: np.ndarray, est_cfg) -> list[dict]:
             continue
         c = predictor.category(int(lab))
         out.append({"category": c["name"], "function": c.get("function", c.get("supercategory")),
-                    "region_class": c.get("region_class"), "mask": np.asarray(m) >= est_cfg.mask_threshold,
+                    "region_class": c.get("region_class"),
+                    "mask": np.asarray(m).reshape(depth_m.shape) >= est_cfg.mask_threshold,
                     "score": float(score), "part_id": None})
     return out
 
 
 def model_objects(predictor, depth_m: np.ndarray, est_cfg) -> list[dict]:
     det = predictor(depth_m)
-    return [{"mask": np.asarray(m) >= est_cfg.mask_threshold, "score": float(s), "part_id": None}
+    return [{"mask": np.asarray(m).reshape(depth_m.shape) >= est_cfg.mask_threshold,
+             "score": float(s), "part_id": None}
             for s, m in zip(det["scores"], det["masks"], strict=True) if float(s) >= est_cfg.min_score]
 
 
@@ -154,8 +156,11 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
     scene = TrialScene(part, obj, sorted(poses.items()), bin_spec)
     if source.masks == "oracle":
         masks, objects = oracle_masks(maps, part)
-    else:
-        masks, objects = None, None
+    else:  # one inference per pile, shared by the methods (thresholds: the first method's)
+        first = _estimator_cfg(cfg, next((m for m in cfg.methods if m != "gt"), "fc"))
+        masks = model_masks(_predictor(source.model), depth, first)
+        objects = (model_objects(_predictor(source.objects_model), depth, first)
+                   if source.objects_model else None)
     rows, images = [], {}
     for method in cfg.methods:
         if method == "gt":
@@ -167,10 +172,6 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
             images.update({f"{method}/{n}": im for n, im in res.images.items()})
             continue
         est_cfg = _estimator_cfg(cfg, method)
-        if source.masks != "oracle":
-            masks = model_masks(_predictor(source.model), depth, est_cfg)
-            objects = (model_objects(_predictor(source.objects_model), depth, est_cfg)
-                       if source.objects_model else None)
         cand, why = None, ""
         try:
             est = estimate(depth, K, masks, est_cfg, T_wc, objects=objects,

@@ -83,3 +83,30 @@ def test_trials_on_dataset_frames(tiny_dataset, tmp_path):
     assert scenes[row["scene"]] == "rod_B" and row["frame"] == 0
     assert row["success"] == 1 or row["reason"] in REASONS
     assert "dataset" in (tmp_path / "o" / "tables.md").read_text()
+
+
+def test_model_detections_become_estimator_masks():
+    import numpy as np
+
+    from assembly.run import model_masks
+    from estimator.config import EstimatorConfig
+    from labels.taxonomy import categories
+
+    cats = categories("connecting_rod")
+
+    class Fake:
+        def __call__(self, depth):
+            m = np.zeros((2, 1, 4, 5), np.float32)
+            m[0, 0, 1:3, 1:4] = 0.9
+            m[1, 0, 0, 0] = 0.9
+            return {"labels": np.array([1, 4]), "scores": np.array([0.9, 0.2]), "masks": m,
+                    "boxes": np.zeros((2, 4))}
+
+        def category(self, label):
+            return next(c for c in cats if c["id"] == label)
+
+    out = model_masks(Fake(), np.ones((4, 5), np.float32), EstimatorConfig())
+    assert len(out) == 1  # the 0.2 detection is under min_score
+    (m,) = out
+    assert (m["category"], m["function"], m["region_class"]) == ("grasping", "grasping", None)
+    assert m["mask"].shape == (4, 5) and int(m["mask"].sum()) == 6 and m["part_id"] is None
