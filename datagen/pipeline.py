@@ -20,6 +20,7 @@ import json
 import logging
 import os
 import shutil
+import socket
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -339,7 +340,7 @@ def write_scene(out_dir: Path, i: int, scene_json: dict, records: dict, files: d
     """Write a scene folder under a temporary name, then rename it into place."""
     scenes = out_dir / "scenes"
     final = scenes / scene_dir_name(i)
-    tmp = scenes / f".tmp-{scene_dir_name(i)}-{os.getpid()}"
+    tmp = scenes / f".tmp-{scene_dir_name(i)}-{socket.gethostname()}-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
@@ -407,8 +408,12 @@ def complete_scenes(out_dir: Path) -> set[int]:
             and (p / "scene.json").is_file()}
 
 
-def prepare_out(out_dir: Path, cfg: DatasetConfig, resume: bool) -> None:
-    """Create ``out_dir`` (or check it belongs to this config when resuming)."""
+def prepare_out(out_dir: Path, cfg: DatasetConfig, resume: bool, shard: tuple[int, int] = (0, 1)) -> None:
+    """Create ``out_dir`` (or check it belongs to this config when resuming).
+
+    Leftover temporary scene folders of this shard's scenes (a killed run's) are removed;
+    other shards' are left alone, so shards may share one folder (all with --resume).
+    """
     cfg_path = out_dir / RUN_CONFIG
     if cfg_path.is_file():
         old = json.loads(cfg_path.read_text(encoding="utf-8"))
@@ -424,8 +429,10 @@ def prepare_out(out_dir: Path, cfg: DatasetConfig, resume: bool) -> None:
     write_json(cfg_path, config_dict(cfg))
     scenes = out_dir / "scenes"
     scenes.mkdir(exist_ok=True)
+    k, n = shard
     for p in scenes.iterdir():
-        if p.name.startswith(".tmp-"):
+        parts = p.name.split("-")
+        if p.name.startswith(".tmp-") and len(parts) >= 3 and parts[1].isdigit() and int(parts[1]) % n == k:
             shutil.rmtree(p, ignore_errors=True)  # a killed run's unfinished scene
 
 
@@ -440,7 +447,7 @@ def generate(cfg: DatasetConfig, out_dir: str | Path, workers: int = 1, shard: t
 
     out_dir = Path(out_dir)
     k, n = shard
-    prepare_out(out_dir, cfg, resume)
+    prepare_out(out_dir, cfg, resume, shard)
     done = complete_scenes(out_dir)
     todo = [i for i in range(cfg.scenes) if i % n == k and i not in done]
     # decompositions once, before the workers start (they find them in the cache)

@@ -69,6 +69,16 @@ def test_shards_merged_equal_a_straight_run(cfg, straight, tmp_path):
     assert tree_hash(tmp_path / "m") == tree_hash(straight)
 
 
+def test_shards_sharing_one_folder_finish_it(cfg, straight, tmp_path):
+    out = tmp_path / "shared"
+    assert not pipeline.generate(cfg, out, shard=(1, 2), progress=False)["finalized"]
+    (out / "scenes" / ".tmp-000001-otherhost-1").mkdir()  # shard 1's leftover: shard 0 keeps it
+    s = pipeline.generate(cfg, out, shard=(0, 2), resume=True, progress=False)
+    assert s["finalized"] and (out / "scenes" / ".tmp-000001-otherhost-1").is_dir()
+    (out / "scenes" / ".tmp-000001-otherhost-1").rmdir()
+    assert tree_hash(out) == tree_hash(straight)
+
+
 def test_merge_refuses_missing_scenes(cfg, tmp_path, capsys):
     pipeline.generate(cfg, tmp_path / "s0", shard=(0, 2), progress=False)
     rc = main(["dataset", "merge", str(tmp_path / "m"), str(tmp_path / "s0")])
@@ -94,7 +104,7 @@ def test_killed_run_resumed_equals_straight_run(cfg, straight, tmp_path, monkeyp
     assert not (out / "dataset.json").exists()
     assert not list((out / "scenes").glob(".tmp-*"))
     # a process killed while writing leaves a temporary folder: resume removes it
-    leftover = out / "scenes" / ".tmp-000002-99999"
+    leftover = out / "scenes" / ".tmp-000002-somehost-99999"
     leftover.mkdir()
     (leftover / "f00.depth.png").write_bytes(b"partial")
     rc = main(["dataset", "--out", str(out), "--resume", "--no-progress", "--config", str(_write_cfg(tmp_path, cfg))])
