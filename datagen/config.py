@@ -109,8 +109,8 @@ class CameraConfig:
     cy: float | None = None
     height_m: float = 0.70
     target_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    jitter_m: float = 0.02
-    target_jitter_m: float = 0.01
+    jitter_m: float = 0.05
+    target_jitter_m: float = 0.03
 
     def __post_init__(self):
         if self.width < 8 or self.height < 8:
@@ -247,17 +247,20 @@ def validate(cfg: DatasetConfig, source: str = "config") -> None:
     for name in cfg.parts:
         load_checked_part(name, source)
     K = cfg.camera.K()
-    T = nominal_camera_pose(cfg)
     corners = scene.inner_floor_corners(cfg.bin.inner_size_m)
-    pc = (corners - T[:3, 3]) @ T[:3, :3]
-    if np.any(pc[:, 2] <= 0):
-        raise UserError(f"{source}: camera: the bin floor is behind the camera; raise camera.height_m")
-    uv = pc[:, :2] / pc[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
-    if np.any(uv < 0) or np.any(uv[:, 0] > cfg.camera.width) or np.any(uv[:, 1] > cfg.camera.height):
-        raise UserError(f"{source}: camera: the bin's inner floor corners fall outside the "
-                        f"{cfg.camera.width}x{cfg.camera.height} image (at u,v "
-                        f"{np.round(uv).astype(int).tolist()}); raise camera.height_m or lower fx/fy")
-    floor_z = float(pc[:, 2].max()) + cfg.camera.jitter_m
+    floor_z = 0.0
+    for T in camera_pose_extremes(cfg):  # the nominal pose, then the jitter's extremes
+        pc = (corners - T[:3, 3]) @ T[:3, :3]
+        if np.any(pc[:, 2] <= 0):
+            raise UserError(f"{source}: camera: the bin floor is behind the camera; raise camera.height_m")
+        uv = pc[:, :2] / pc[:, 2:3] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
+        if np.any(uv < 0) or np.any(uv[:, 0] > cfg.camera.width) or np.any(uv[:, 1] > cfg.camera.height):
+            raise UserError(f"{source}: camera: the bin's inner floor corners fall outside the "
+                            f"{cfg.camera.width}x{cfg.camera.height} image (at u,v "
+                            f"{np.round(uv).astype(int).tolist()}, camera at "
+                            f"{np.round(T[:3, 3], 3).tolist()}); raise camera.height_m, lower fx/fy "
+                            "or the jitter")
+        floor_z = max(floor_z, float(pc[:, 2].max()))
     if floor_z > cfg.encoding.p_max_m:
         raise UserError(f"{source}: encoding.p_max_m: {cfg.encoding.p_max_m} m is nearer than the "
                         f"bin floor ({floor_z:.3f} m from the camera); raise it")
@@ -283,6 +286,22 @@ def load_checked_part(name: str, source: str = "config"):
         raise UserError(f"{source}: parts: {path} fails `funcbin parts check`: {errors[0].message}")
     _PART_CACHE[key] = part
     return part
+
+
+def camera_pose_extremes(cfg: DatasetConfig) -> list[np.ndarray]:
+    """The nominal camera pose and the 16 poses at the corners of its jitter."""
+    from datagen.scene import look_at
+
+    c = cfg.camera
+    t = np.asarray(c.target_m, dtype=np.float64)
+    out = [nominal_camera_pose(cfg)]
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            for tx in (-1, 1):
+                for ty in (-1, 1):
+                    eye = t + (sx * c.jitter_m, sy * c.jitter_m, c.height_m - c.jitter_m)
+                    out.append(look_at(eye, t + (tx * c.target_jitter_m, ty * c.target_jitter_m, 0.0)))
+    return out
 
 
 def nominal_camera_pose(cfg: DatasetConfig) -> np.ndarray:

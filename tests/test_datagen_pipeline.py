@@ -180,8 +180,8 @@ def test_empty_bin_has_no_annotations(cache, tmp_path):
 
     f = load_frame(out, 0, 0)
     assert f["instance"].max() == 0 and f["function"].max() == 0 and f["hole"].max() == 0
-    # the image centre sees the bare floor, 0.70 m (+- 2 cm jitter) below the camera
-    assert f["depth_m"][30, 40] == pytest.approx(0.70, abs=0.03)
+    # the image centre sees the bare floor, 0.70 m (+- 5 cm jitter) below the camera
+    assert f["depth_m"][30, 40] == pytest.approx(0.70, abs=0.06)
 
 
 def test_load_frame_and_coco_files_follow_the_contract(straight):

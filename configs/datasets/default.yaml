@@ -27,8 +27,8 @@ camera:
   fx: 615.0
   fy: 615.0
   height_m: 0.70
-  jitter_m: 0.02
-  target_jitter_m: 0.01
+  jitter_m: 0.05
+  target_jitter_m: 0.03
 encoding:
   p_min_m: 0.45
   p_max_m: 0.80
