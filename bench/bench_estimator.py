@@ -55,19 +55,21 @@ def speed(n_parts: int, repeat: int) -> None:
     for method in ("function", "baseline"):
         cfg = EstimatorConfig(method=method)
         estimate(depth, K, masks, cfg, objects=objects)  # warm-up: imports
-        times = []
+        times, cpu = [], []
         for _ in range(repeat):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             est = estimate(depth, K, masks, cfg, objects=objects)
             times.append((time.perf_counter() - t) * 1e3)
+            cpu.append((time.process_time() - c) * 1e3)
         print(
-            f"{method:8s}: {np.median(times):6.1f} ms median of {repeat} "
-            f"(min {min(times):.1f}) for 640x480, {n_parts} parts, {len(masks)} masks, "
-            f"{cfg.graspability.orientations} orientations, {len(est['candidates'])} candidates"
+            f"{method:8s}: {np.median(times):6.1f} ms wall, {np.median(cpu):6.1f} ms CPU, median of "
+            f"{repeat} (min wall {min(times):.1f}) for 640x480, {n_parts} parts, {len(masks)} masks, "
+            f"{cfg.graspability.orientations} orientations, {len(est['candidates'])} candidates; "
+            f"load average {os.getloadavg()[0]:.1f}"
         )
 
 
-def piles(n: int, rods: list[str], sensor: bool, seed: int) -> None:
+def piles(n: int, rods: list[str], sensor: bool, seed: int, config: str | None) -> None:
     from assembly import piles as ap
     from assembly.config import CameraConfig, PileConfig
     from assembly.oracle import oracle_masks
@@ -76,10 +78,12 @@ def piles(n: int, rods: list[str], sensor: bool, seed: int) -> None:
     from datagen.scene import bin_boxes
     from datagen.sensor import SensorConfig, apply
     from estimator import evaluate as ev
-    from estimator.config import EstimatorConfig
+    from estimator.config import load_config
     from estimator.estimate import estimate
     from funcbin.errors import UserError
     from labels import load_part, taxonomy
+
+    cfgs = {m: load_config(config, method=m) for m in ("function", "baseline")}
 
     pile_cfg, cam = PileConfig(), CameraConfig()
     rows: dict[str, list] = {"function": [], "baseline": []}
@@ -119,7 +123,7 @@ def piles(n: int, rods: list[str], sensor: bool, seed: int) -> None:
             for method in rows:
                 t0 = time.perf_counter()
                 try:
-                    est = estimate(depth, K, masks, EstimatorConfig(method=method), T, objects=objects)
+                    est = estimate(depth, K, masks, cfgs[method], T, objects=objects)
                 except UserError as e:
                     rows[method].append({"metrics": None, "error": str(e)})
                     continue
@@ -127,6 +131,7 @@ def piles(n: int, rods: list[str], sensor: bool, seed: int) -> None:
                 m = ev.score_candidate(est["candidates"][0], truth) if est["candidates"] else None
                 rows[method].append({"metrics": m, "error": None if m else "no candidate"})
     print(f"{n} piles per rod of {', '.join(rods)}; sensor model {'on' if sensor else 'off'}; "
+          f"config {config or 'defaults'}; "
           f"median ms per estimate: " + ", ".join(f"{k} {np.median(v):.1f}" for k, v in ms.items()))
     print(ev.markdown_table({m: ev.summarise(r) for m, r in rows.items()}, "oracle"), end="")
 
@@ -141,10 +146,11 @@ def main() -> None:
     ap.add_argument("--rods", default="rod_A,rod_B,rod_C,rod_D")
     ap.add_argument("--sensor", action="store_true", help="apply datagen's sensor model")
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--config", help="estimator YAML for --piles (its method is replaced)")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     if args.piles:
-        piles(args.piles, args.rods.split(","), args.sensor, args.seed)
+        piles(args.piles, args.rods.split(","), args.sensor, args.seed, args.config)
     else:
         speed(args.parts, args.repeat)
 
