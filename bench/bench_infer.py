@@ -30,6 +30,8 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=1, help="images per call")
     ap.add_argument("--device", default="cuda" if _cuda() else "cpu")
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    ap.add_argument("--jit-optimize", choices=("auto", "on", "off"), default="auto",
+                    help="TorchScript graph optimizer (auto: as infer.load, on for CUDA only)")
     args = ap.parse_args()
 
     import numpy as np
@@ -73,6 +75,8 @@ def main() -> None:
         n = len(depths)
         return (time.perf_counter() - w) / n, (time.process_time() - c) / n, int(np.mean([len(d["scores"]) for d in dets]))
 
+    optimize = {"on": True, "off": False}.get(args.jit_optimize, args.device.startswith("cuda"))
+
     # alternate eager and scripted run by run (and which goes first), so drifting
     # machine load (2 shared cores here) hits both alike
     times = {"eager": [], "torchscript": []}
@@ -80,7 +84,8 @@ def main() -> None:
         for k in range(args.warmup + args.runs):
             order = [("eager", eager), ("torchscript", scripted)]
             for name, module in order if k % 2 == 0 else order[::-1]:
-                r = once(module)
+                with torch.jit.optimized_execution(optimize):
+                    r = once(module)
                 if k >= args.warmup:
                     times[name].append(r)
     ndet = times["eager"][-1][2]
@@ -89,7 +94,8 @@ def main() -> None:
     dev = torch.cuda.get_device_name() if args.device.startswith("cuda") else f"cpu, {torch.get_num_threads()} threads"
     print(f"model {meta['model_config']['arch']} min/max size {meta['model_config']['min_size']}/"
           f"{meta['model_config']['max_size']}, input {args.height}x{args.width}, batch {args.batch}, "
-          f"{ndet} detections/image, {dev}, torch {torch.__version__}, {args.runs} runs each")
+          f"{ndet} detections/image, {dev}, torch {torch.__version__}, {args.runs} runs each, "
+          f"jit optimizer {'on' if optimize else 'off'}")
     print(f"eager       {1000 * e:8.1f} ms/image wall  {1000 * ec:8.1f} ms/image cpu (medians)")
     print(f"torchscript {1000 * s:8.1f} ms/image wall  {1000 * sc:8.1f} ms/image cpu (medians)")
     print(f"ratio torchscript/eager: wall {s / e:.3f}, cpu {sc / ec:.3f} (target <= 1.05)")

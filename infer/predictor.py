@@ -24,15 +24,22 @@ class Predictor:
 
     Attributes: ``kind`` ("torchscript" | "checkpoint"), ``device``, ``meta`` (model.json's
     self-description), ``family``, ``categories``, ``p_min_m``, ``p_max_m``.
+
+    ``jit_optimize`` (TorchScript only; None = on CUDA only): run the graph executor's
+    profiling optimizer. On CPU it costs ~1 s of compilation on the first two calls and
+    again for every new batch shape, for no steady-state gain (bench/bench_infer.py),
+    so it is off there.
     """
 
-    def __init__(self, module, meta: dict, kind: str, device: str, path: Path, batch_size: int = 4):
+    def __init__(self, module, meta: dict, kind: str, device: str, path: Path, batch_size: int = 4,
+                 jit_optimize: bool | None = None):
         self.module = module
         self.meta = meta
         self.kind = kind
         self.device = device
         self.path = path
         self.batch_size = batch_size
+        self.jit_optimize = str(device).startswith("cuda") if jit_optimize is None else jit_optimize
         self.family: str = meta["family"]
         self.categories: list[dict] = meta["categories"]
         self.p_min_m: float = meta["input"]["p_min_m"]
@@ -60,7 +67,8 @@ class Predictor:
         single = not isinstance(depth, list | tuple)
         images = [depth] if single else list(depth)
         out: list[dict] = []
-        with torch.inference_mode(), quiet_torchscript():
+        optimize = torch.jit.optimized_execution(self.jit_optimize) if self.kind == "torchscript" else _null()
+        with torch.inference_mode(), quiet_torchscript(), optimize:
             for i in range(0, len(images), self.batch_size):
                 batch = [self._tensor(d) for d in images[i : i + self.batch_size]]
                 for det in self.module.predict_batch(batch):
@@ -76,7 +84,13 @@ class Predictor:
         return out[0] if single else out
 
 
-def load(path: str | Path, device: str = "cpu", batch_size: int = 4) -> Predictor:
+def _null():
+    import contextlib
+
+    return contextlib.nullcontext()
+
+
+def load(path: str | Path, device: str = "cpu", batch_size: int = 4, jit_optimize: bool | None = None) -> Predictor:
     """A ``Predictor`` from ``model.pt`` (funcbin export) or a training checkpoint.
 
     ``device``: "cpu", "cuda", "cuda:1", ... Loading a TorchScript bundle imports
@@ -96,4 +110,4 @@ def load(path: str | Path, device: str = "cpu", batch_size: int = 4) -> Predicto
         module, meta = eager_from_checkpoint(read_checkpoint(path), path)
         module = module.to(device)
     log.debug("loaded %s %s on %s", kind, path, device)
-    return Predictor(module, meta, kind, str(device), path, batch_size=batch_size)
+    return Predictor(module, meta, kind, str(device), path, batch_size=batch_size, jit_optimize=jit_optimize)

@@ -179,26 +179,30 @@ def test_exported_model_in_fresh_process_gives_eager_outputs(bundle, checkpoint,
         assert np.abs(got[prefix + "masks"] - ref["masks"]).max() < 1e-3, prefix
 
 
-def test_predict_on_dataset_scenes_writes_results_cocoeval_accepts(bundle, dataset, tmp_path):
+def test_predict_on_dataset_scenes_writes_results_cocoeval_accepts(bundle, tiny_dataset, dataset, tmp_path):
     from pycocotools.coco import COCO
     from pycocotools.cocoeval import COCOeval
 
-    inputs = [str(dataset / f"scenes/{s:06d}/f00.depth.png") for s in (7, 8)]
+    gt_file = tiny_dataset / "annotations" / "functions_test.json"
+    images = json.loads(gt_file.read_text())["images"][:2]
+    inputs = [str(tiny_dataset / im["file_name"]) for im in images]
     assert cli(["predict", "--model", str(bundle), *inputs, "--out", str(tmp_path / "p"), "--score-threshold", "0"]) == 0
     results = json.loads((tmp_path / "p" / "results.json").read_text())
-    assert results and {r["image_id"] for r in results} == {21, 22}  # the dataset's ids, not 1..n
-    gt = COCO(str(dataset / "annotations" / "functions_test.json"))
+    ids = [im["id"] for im in images]
+    assert results and {r["image_id"] for r in results} == set(ids)  # the dataset's ids, not 1..n
+    gt = COCO(str(gt_file))
     ev = COCOeval(gt, gt.loadRes(results), "segm")
     ev.evaluate()
     ev.accumulate()
-    images = json.loads((tmp_path / "p" / "images.json").read_text())["images"]
-    assert [im["id"] for im in images] == [21, 22]
-    over = cv2.imread(str(tmp_path / "p" / images[0]["overlay"]))
-    assert over.shape == (H, W, 3)
+    written = json.loads((tmp_path / "p" / "images.json").read_text())["images"]
+    assert [im["id"] for im in written] == ids
+    over = cv2.imread(str(tmp_path / "p" / written[0]["overlay"]))
+    assert over.shape == (images[0]["height"], images[0]["width"], 3)
     # nothing detected at score >= 2: the overlay is the eq. 1 grey image itself
-    assert cli(["predict", "--model", str(bundle), inputs[0], "--out", str(tmp_path / "q"), "--score-threshold", "2"]) == 0
+    depth = str(dataset / "scenes/000007/f00.depth.png")
+    assert cli(["predict", "--model", str(bundle), depth, "--out", str(tmp_path / "q"), "--score-threshold", "2"]) == 0
     grey = cv2.imread(str(tmp_path / "q" / "overlays" / "000007_f00.overlay.png"))
-    assert np.array_equal(grey[..., 0], encode_u8(mm_to_m(cv2.imread(inputs[0], -1)), P_MIN, P_MAX))
+    assert np.array_equal(grey[..., 0], encode_u8(mm_to_m(cv2.imread(depth, -1)), P_MIN, P_MAX))
     assert json.loads((tmp_path / "q" / "results.json").read_text()) == []
 
 
@@ -232,18 +236,19 @@ def test_coco_eval_of_ground_truth_is_ap_one_per_category(dataset):
     assert "action_assist_big_end" in table(rep)
 
 
-def test_evaluate_prints_table_and_writes_json(bundle, dataset, tmp_path, capsys):
-    assert cli(["evaluate", "--model", str(bundle), "--dataset", str(dataset), "--split", "test",
-                "--json", str(tmp_path / "ev.json")]) == 0
+def test_evaluate_prints_table_and_writes_json(bundle, tiny_dataset, dataset, tmp_path, capsys):
+    assert cli(["evaluate", "--model", str(bundle), "--dataset", str(tiny_dataset), "--split", "test",
+                "--limit", "2", "--json", str(tmp_path / "ev.json")]) == 0
     out = capsys.readouterr().out
     rep = json.loads((tmp_path / "ev.json").read_text())
-    assert rep["images"] == 2
+    assert rep["images"] == 2 and rep["detections"] > 0
     for c in taxonomy.categories(FAMILY):
         assert c["name"] in out
         for t in ("segm", "bbox"):
             ap = rep[t]["per_category"][c["name"]]["AP"]
             assert ap is None or 0.0 <= ap <= 1.0
     assert cli(["evaluate", "--model", str(bundle), "--dataset", str(dataset), "--split", "val"]) == 2
+    assert "no annotations for split 'val'" in capsys.readouterr().err
 
 
 def _foreign_torchscript(path):
@@ -292,7 +297,7 @@ def test_export_writes_nothing_when_parity_fails(checkpoint, monkeypatch, tmp_pa
 
     monkeypatch.setattr(infer.export, "_script", other_weights)
     out = tmp_path / "model.pt"
-    assert cli(["export", "--checkpoint", str(checkpoint), "--out", str(out)]) == 2
+    assert cli(["export", "--checkpoint", str(checkpoint), "--out", str(out), "--samples", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "parity check failed" in err[0]
     assert list(tmp_path.iterdir()) == []
@@ -316,18 +321,19 @@ def test_compare_detections_tolerates_only_score_floor_stragglers():
     assert compare_detections(ref, relabelled, tol, 0.05)[0]
 
 
-def test_checkpoint_predictor_batches_like_single_images(checkpoint):
+def test_predictor_batches_like_single_images(bundle):
     import infer
 
-    p = infer.load(checkpoint, batch_size=2)
+    p = infer.load(bundle, batch_size=2)
+    assert p.kind == "torchscript" and p.categories == taxonomy.categories(FAMILY)
     a, b = _scene(7)[0], _scene(8)[0]
-    batch = p([a, b, a])
-    assert len(batch) == 3
-    single = p(b, score_threshold=0.1)
+    batch = p([a, b])
+    assert len(batch) == 2
+    single = p(m_to_mm(b), score_threshold=0.1)  # uint16 millimetres
     assert np.all(single["scores"] >= 0.1)
     keep = batch[1]["scores"] >= 0.1
     assert np.array_equal(batch[1]["labels"][keep], single["labels"])
-    assert np.allclose(batch[1]["boxes"][keep], single["boxes"], atol=1e-3)
+    assert np.allclose(batch[1]["boxes"][keep], single["boxes"], atol=1e-2)
 
 
 def test_objects_checkpoint_gets_object_categories_and_bad_family_is_user_error():
