@@ -18,7 +18,7 @@ from funcbin.errors import UserError
 
 log = logging.getLogger(__name__)
 
-FORMAT = "funcbin-model/1"  # == infer.module.FORMAT, kept here so loading needs no torch model code
+FORMAT = "funcbin-model/1"  # what ``funcbin export`` stamps into model.pt and model.json
 CHECKPOINT_KEYS = ("model", "model_config", "family", "input")
 
 
@@ -106,8 +106,7 @@ def load_torchscript(path: str | Path, device: str = "cpu"):
     except Exception as e:
         first = (str(e).strip().splitlines() or [type(e).__name__])[0][:120]
         raise UserError(f"{path}: cannot load this TorchScript file ({first}); re-export it with 'funcbin export'") from None
-    fmt = getattr(module, "funcbin_format", None) if hasattr(module, "funcbin_format") else None
-    if fmt != FORMAT or not hasattr(module, "predict_batch") or not hasattr(module, "meta"):
+    if getattr(module, "funcbin_format", None) != FORMAT or not hasattr(module, "predict_batch") or not hasattr(module, "meta"):
         raise UserError(
             f"{path}: a TorchScript file of another model (no {FORMAT} marker); export a funcbin model with 'funcbin export'"
         )

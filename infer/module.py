@@ -16,8 +16,8 @@ from typing import Dict, List  # noqa: UP035 -- TorchScript reads these annotati
 
 import torch
 
-# what ``funcbin export`` stamps into the TorchScript module and model.json
-FORMAT = "funcbin-model/1"
+from infer.files import FORMAT  # stamped into the TorchScript module and model.json
+
 CHANNELS = ("depth3", "normals")
 
 try:  # the training stage's encoder is the one truth about the input encoding
