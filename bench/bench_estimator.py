@@ -1,8 +1,9 @@
 """Benchmarks of the estimator; they print figures, they are not tests.
 
-Speed (issue 6 target: < 100 ms on one core): one 640x480 analytic scene of flat rods
-(``estimator.synthetic``), 8 jaw orientations, both methods, median of several runs
-after a warm-up call:
+Speed (issue 6 target: < 100 ms on one core): one 640x480 analytic scene of 15 flat
+rods (``estimator.synthetic``; ``grid``: all seen, 15 candidates; ``pile``: stacked),
+8 jaw orientations, both methods, median of several runs after a warm-up call; wall
+and CPU time (the CPU figure holds when other processes share the cores):
 
     .venv/bin/python bench/bench_estimator.py [--parts 15] [--repeat 7]
 
@@ -26,32 +27,34 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 
-def scene(n_parts: int, seed: int = 0):
-    """Depth, K, function masks and object masks of ``n_parts`` flat rods in a pile
-    (four layers, random positions and yaws)."""
+def scene(n_parts: int, seed: int = 0, layout: str = "pile"):
+    """Depth, K, function masks and object masks of ``n_parts`` flat rods: ``pile``
+    (four layers, random positions and yaws: many rings hidden) or ``grid`` (side by
+    side, every part fully seen: one candidate and one Graspability run per part)."""
     from estimator import synthetic as S
 
     rng = np.random.default_rng([seed, n_parts])
     K = S.camera_K()
     rods = []
     for k in range(n_parts):
-        rods.append(
-            S.FlatRod(
-                centre_xy=(float(rng.uniform(-0.22, 0.12)), float(rng.uniform(-0.16, 0.14))),
-                yaw_rad=float(rng.uniform(0, 2 * np.pi)),
-                z_top_m=0.785 - 0.016 * (k % 4),
-            )
-        )
+        if layout == "grid":
+            row, col = divmod(k, 5)
+            centre = (-0.36 + 0.15 * col + float(rng.uniform(-0.01, 0.01)), -0.2 + 0.17 * row)
+            yaw = float(rng.uniform(-0.3, 0.3))
+        else:
+            centre = (float(rng.uniform(-0.22, 0.12)), float(rng.uniform(-0.16, 0.14)))
+            yaw = float(rng.uniform(0, 2 * np.pi))
+        rods.append(S.FlatRod(centre_xy=centre, yaw_rad=yaw, z_top_m=0.785 - 0.016 * (k % 4)))
     depth, *maps = S.render_rods(rods, K)
     masks, objects = S.rod_masks(rods, *maps)
     return depth, K, masks, objects
 
 
-def speed(n_parts: int, repeat: int) -> None:
+def speed(n_parts: int, repeat: int, layout: str) -> None:
     from estimator.config import EstimatorConfig
     from estimator.estimate import estimate
 
-    depth, K, masks, objects = scene(n_parts)
+    depth, K, masks, objects = scene(n_parts, layout=layout)
     for method in ("function", "baseline"):
         cfg = EstimatorConfig(method=method)
         estimate(depth, K, masks, cfg, objects=objects)  # warm-up: imports
@@ -62,7 +65,7 @@ def speed(n_parts: int, repeat: int) -> None:
             times.append((time.perf_counter() - t) * 1e3)
             cpu.append((time.process_time() - c) * 1e3)
         print(
-            f"{method:8s}: {np.median(times):6.1f} ms wall, {np.median(cpu):6.1f} ms CPU, median of "
+            f"{layout} {method:8s}: {np.median(times):6.1f} ms wall, {np.median(cpu):6.1f} ms CPU, median of "
             f"{repeat} (min wall {min(times):.1f}) for 640x480, {n_parts} parts, {len(masks)} masks, "
             f"{cfg.graspability.orientations} orientations, {len(est['candidates'])} candidates; "
             f"load average {os.getloadavg()[0]:.1f}"
@@ -142,6 +145,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--parts", type=int, default=15)
     ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--layout", choices=("grid", "pile", "both"), default="both")
     ap.add_argument("--piles", type=int, default=0, help="physics piles per rod (accuracy)")
     ap.add_argument("--rods", default="rod_A,rod_B,rod_C,rod_D")
     ap.add_argument("--sensor", action="store_true", help="apply datagen's sensor model")
@@ -152,7 +156,8 @@ def main() -> None:
     if args.piles:
         piles(args.piles, args.rods.split(","), args.sensor, args.seed, args.config)
     else:
-        speed(args.parts, args.repeat)
+        for layout in ("grid", "pile") if args.layout == "both" else (args.layout,):
+            speed(args.parts, args.repeat, layout)
 
 
 if __name__ == "__main__":

@@ -100,7 +100,8 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam):
     from scipy.spatial.transform import Rotation
 
     col, row = peak.px
-    reach = int(np.ceil(cfg.gripper.opening_m * K[0, 0] / max(float(depth[depth > 0].min()), 1e-3)))
+    z_ref = float(depth[row, col]) or peak.tip_depth_m
+    reach = int(np.ceil(cfg.gripper.opening_m * K[0, 0] / max(0.8 * z_ref, 1e-3)))
     box = (max(row - reach, 0), row + reach + 1, max(col - reach, 0), col + reach + 1)
     r0, _, c0, _ = box
     cloud = crop_cloud(depth, K, box)

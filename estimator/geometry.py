@@ -33,17 +33,23 @@ def fit_plane_robust(points: np.ndarray, inlier_m: float, iters: int = 3):
     Returns ``(centroid, normal, inlier mask (n,) bool)``. Used for a ring whose
     visible points include some of the bore wall: the top face dominates.
     """
-    p = np.asarray(points, dtype=np.float64)
+    p_all = np.asarray(points, dtype=np.float64)
+    # the refits run on at most 512 evenly spaced points (same plane, a fraction of the cost)
+    p = p_all[np.linspace(0, len(p_all) - 1, min(len(p_all), 512)).astype(np.int64)]
     keep = np.ones(len(p), dtype=bool)
     c, n = fit_plane(p)
     for _ in range(iters):
         d = np.abs((p - c) @ n)
-        new = d <= max(inlier_m, np.percentile(d, 50))
+        new = d <= max(inlier_m, float(np.median(d)))
         if new.sum() < 3 or np.array_equal(new, keep):
             break
         keep = new
         c, n = fit_plane(p[keep])
+    p = p_all
     keep = np.abs((p - c) @ n) <= inlier_m
+    if keep.sum() >= 3:
+        c, n = fit_plane(p[keep])  # final fit on every inlier
+        keep = np.abs((p - c) @ n) <= inlier_m
     if keep.sum() < 3:
         keep = np.ones(len(p), dtype=bool)
     return c, n, keep
