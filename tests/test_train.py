@@ -325,4 +325,4 @@ def test_shipped_configs_load():
     assert (paper.epochs, paper.data.batch_size, paper.model.arch) == (30, 16, "maskrcnn_resnet50_fpn_v2")
     assert (paper.model.min_size, paper.model.max_size) == (480, 640)
     small = load_config(ROOT / "configs" / "train" / "cpu_small.yaml")
-    assert small.model.arch == "resnet18_fpn" and small.device == "cpu"
+    assert small.model.arch == "resnet18_fpn_lite" and small.device == "cpu"

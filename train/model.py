@@ -15,7 +15,7 @@ from funcbin.errors import UserError
 log = logging.getLogger(__name__)
 
 NORMS = ("frozen_bn", "bn", "gn")
-ARCHS = ("maskrcnn_resnet50_fpn_v2", "maskrcnn_resnet50_fpn", "resnet18_fpn", "resnet18_fpn_tiny")
+ARCHS = ("maskrcnn_resnet50_fpn_v2", "maskrcnn_resnet50_fpn", "resnet18_fpn", "resnet18_fpn_lite", "resnet18_fpn_tiny")
 
 
 class WeightsNotFound(UserError, FileNotFoundError):
@@ -131,7 +131,11 @@ def build_model(cfg: ModelConfig, num_classes: int):
         backbone = resnet18(weights=None, norm_layer=norm_layer)
         if cfg.arch == "resnet18_fpn_tiny":
             # CPU tests: fewer FPN channels and smaller heads
-            model = _tiny(_fpn(backbone, cfg.trainable_backbone_layers, 64), num_classes, kw)
+            model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 64), num_classes, kw, 256, 64)
+        elif cfg.arch == "resnet18_fpn_lite":
+            # CPU training: the 4 x 256-channel mask head on every positive RoI is most of a
+            # resnet18_fpn step on CPU; 128-channel FPN and 2 x 128 mask convs cut it ~10x
+            model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 128), num_classes, kw, 512, 128)
         else:
             model = MaskRCNN(_fpn(backbone, cfg.trainable_backbone_layers, 256), num_classes=num_classes, **kw)
 
@@ -182,7 +186,7 @@ def _fpn(resnet, trainable_layers: int, out_channels: int):
     )
 
 
-def _tiny(backbone, num_classes: int, kw: dict):
+def _small(backbone, num_classes: int, kw: dict, box_rep: int, mask_ch: int):
     from torchvision.models.detection import MaskRCNN
     from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
     from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
@@ -191,9 +195,9 @@ def _tiny(backbone, num_classes: int, kw: dict):
     return MaskRCNN(
         backbone,
         num_classes=None,
-        box_head=TwoMLPHead(c * 7 * 7, 256),
-        box_predictor=FastRCNNPredictor(256, num_classes),
-        mask_head=MaskRCNNHeads(c, (64, 64), 1),
-        mask_predictor=MaskRCNNPredictor(64, 64, num_classes),
+        box_head=TwoMLPHead(c * 7 * 7, box_rep),
+        box_predictor=FastRCNNPredictor(box_rep, num_classes),
+        mask_head=MaskRCNNHeads(c, (mask_ch, mask_ch), 1),
+        mask_predictor=MaskRCNNPredictor(mask_ch, mask_ch, num_classes),
         **kw,
     )

@@ -1,11 +1,11 @@
 # Sized for 2 CPU cores: resnet18-FPN at 320 x 240, trained from scratch (GroupNorm).
 seed: 0
-epochs: 6
+epochs: 2
 device: cpu
 amp: false
 cpu_threads: 0           # 0 = torch's default; 1 is faster when other jobs share the cores
 model:
-  arch: resnet18_fpn
+  arch: resnet18_fpn_lite
   min_size: 240
   max_size: 320
   pretrained: none
