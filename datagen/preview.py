@@ -8,9 +8,7 @@ white outline around every part instance.
 
 from __future__ import annotations
 
-import json
 import logging
-import re
 from pathlib import Path
 
 import numpy as np
@@ -18,51 +16,6 @@ import numpy as np
 from funcbin.errors import UserError
 
 log = logging.getLogger(__name__)
-
-_FRAME_RE = re.compile(r"^f(\d+)\.depth\.png$")
-
-
-def _frames(dataset_dir: Path) -> list[tuple[int, int]]:
-    """(scene, frame) of every depth PNG under ``scenes/``, sorted."""
-    out = []
-    for d in sorted((dataset_dir / "scenes").iterdir()):
-        if not d.is_dir() or not d.name.isdigit():
-            continue
-        for f in d.iterdir():
-            m = _FRAME_RE.match(f.name)
-            if m:
-                out.append((int(d.name), int(m.group(1))))
-    return sorted(out)
-
-
-def _read_png(path: Path) -> np.ndarray:
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise UserError(f"{path}: missing or not a PNG; regenerate the scene")
-    return img
-
-
-def _load_frame_pngs(dataset_dir: Path, scene: int, frame: int) -> dict:
-    """The label maps of one frame read straight from the PNGs (CONTRACTS.md)."""
-    from funcbin.depth import mm_to_m
-
-    base = dataset_dir / "scenes" / f"{scene:06d}" / f"f{frame:02d}"
-    maps = {"depth_m": mm_to_m(_read_png(Path(f"{base}.depth.png")))}
-    for key in ("instance", "function", "hole"):
-        p = Path(f"{base}.{key}.png")
-        maps[key] = _read_png(p) if p.exists() else np.zeros(maps["depth_m"].shape, np.uint16)
-    return maps
-
-
-def _load_frame(dataset_dir: Path, scene: int, frame: int) -> dict:
-    try:
-        from datagen.io import load_frame
-    except ImportError:
-        return _load_frame_pngs(dataset_dir, scene, frame)
-    return load_frame(dataset_dir, scene, frame)
-
 
 def _palette(manifest: dict) -> dict[int, tuple[int, int, int]]:
     """Function category id -> RGB from the manifest's categories (taxonomy colours)."""
@@ -110,24 +63,20 @@ def write_previews(dataset_dir, out_dir, n: int) -> list[Path]:
     """
     import cv2
 
+    from datagen.io import frames, load_frame, load_manifest
     from funcbin.io import write_bytes
 
     dataset_dir, out_dir = Path(dataset_dir), Path(out_dir)
     if n < 1:
         raise UserError(f"preview: n must be at least 1, got {n}")
-    mpath = dataset_dir / "dataset.json"
-    if not mpath.is_file() or not (dataset_dir / "scenes").is_dir():
+    if not (dataset_dir / "dataset.json").is_file() or not (dataset_dir / "scenes").is_dir():
         raise UserError(f"{dataset_dir}: not a funcbin dataset (no dataset.json or scenes/); pass the folder `funcbin dataset` wrote")
-    try:
-        manifest = json.loads(mpath.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise UserError(f"{mpath}: not valid JSON ({e.msg}); regenerate the dataset") from None
+    manifest = load_manifest(dataset_dir)
     enc = manifest.get("encoding", {})
     palette = _palette(manifest)
-    frames = _frames(dataset_dir)[:n]
     paths = []
-    for scene, frame in frames:
-        maps = _load_frame(dataset_dir, scene, frame)
+    for scene, frame in frames(dataset_dir)[:n]:
+        maps = load_frame(dataset_dir, scene, frame)
         d = np.asarray(maps["depth_m"])
         p_min = enc.get("p_min_m", float(d[d > 0].min()) if (d > 0).any() else 0.0)
         p_max = enc.get("p_max_m", float(d.max()) if (d > 0).any() else 1.0)

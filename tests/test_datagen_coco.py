@@ -167,44 +167,27 @@ def test_build_rejects_dangling_image_ids():
         build([{"id": 1}, {"id": 1}], [], [])
 
 
-def _write_dataset(root, pile, part):
+def test_previews_colour_functions_holes_and_outlines(tiny_dataset, tmp_path):
     import cv2
 
-    from funcbin.depth import m_to_mm
-
-    root.mkdir()
-    (root / "dataset.json").write_text(json.dumps({
-        "format": "funcbin-dataset/1", "categories": taxonomy.categories(part.family),
-        "encoding": {"p_min_m": 0.5, "p_max_m": 0.65}}))
-    sd = root / "scenes" / "000004"
-    sd.mkdir(parents=True)
-    cv2.imwrite(str(sd / "f00.depth.png"), m_to_mm(pile["depth_m"]))
-    for key in ("instance", "function", "region", "hole"):
-        cv2.imwrite(str(sd / f"f00.{key}.png"), pile[key])
-    return root
-
-
-def test_previews_colour_functions_holes_and_outlines(pile, part, tmp_path):
-    import cv2
-
+    from datagen.io import load_frame
     from datagen.preview import write_previews
 
-    ds = _write_dataset(tmp_path / "ds", pile, part)
-    paths = write_previews(ds, tmp_path / "prev", n=5)
-    assert [p.name for p in paths] == ["000004_f00.png"]
+    paths = write_previews(tiny_dataset, tmp_path / "prev", n=2)
+    assert [p.name for p in paths] == ["000000_f00.png", "000000_f01.png"]
     img = cv2.imread(str(paths[0]))[..., ::-1]  # RGB
-    assert img.shape == (H, W, 3)
-    inner = cv2.erode((pile["instance"] > 0).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    grasp = inner & (pile["function"] == 1)
-    assert np.all(img[grasp][:, 2] > img[grasp][:, 0] + 60)  # blue over the bar
+    maps = load_frame(tiny_dataset, 0, 0)
+    assert img.shape == maps["depth_m"].shape + (3,)
+    inst = maps["instance"]
     k3 = np.ones((3, 3), np.uint8)
-    inst = pile["instance"]
-    edge = cv2.dilate(inst, k3) != cv2.erode(inst, k3)
-    hole = (pile["hole"] > 0) & ~edge  # outlines of parts seen through a hole stay white
-    assert hole.sum() > 1000 and np.all(img[hole][:, 0] > 190) and np.all(img[hole][:, 1] < 80)
+    edge = (cv2.dilate(inst, k3) != cv2.erode(inst, k3)) & (cv2.dilate(inst, k3) > 0)
+    grasp = (maps["function"] == 1) & (maps["hole"] == 0) & ~edge
+    assert grasp.sum() > 20 and np.all(img[grasp][:, 2] > img[grasp][:, 0] + 60)  # blue over bars
+    hole = (maps["hole"] > 0) & ~edge  # outlines of parts seen through a hole stay white
+    assert hole.sum() > 20 and np.all(img[hole][:, 0] > 190) and np.all(img[hole][:, 1] < 80)
     assert np.all(img[edge] == 255)
-    floor = (cv2.dilate(inst, np.ones((9, 9), np.uint8)) == 0) & (pile["depth_m"] > 0) & (pile["hole"] == 0)
-    assert np.all(img[floor][:, 0] == img[floor][:, 1])  # grey where no part
+    floor = (cv2.dilate(inst, np.ones((5, 5), np.uint8)) == 0) & (maps["hole"] == 0)
+    assert floor.sum() > 100 and np.all(img[floor][:, 0] == img[floor][:, 1])  # grey where no part
 
 
 def test_previews_name_a_folder_that_is_not_a_dataset(tmp_path):
