@@ -113,6 +113,23 @@ def test_dataset_targets_match_coco(syn):
     assert te["boxes"].shape == (0, 4) and te["masks"].shape == (0, 96, 128)
 
 
+def test_reads_the_datagen_tiny_dataset(tiny_dataset):
+    from datagen.io import load_frame
+
+    for task, n_cats in (("functions", len(taxonomy.categories("connecting_rod"))), ("objects", 1)):
+        split = open_split(tiny_dataset, task, "train")
+        assert len(split.categories) == n_cats and split.image_ids
+        ds = DepthCocoDataset(split)
+        img, t = ds[0]
+        info = split.coco.imgs[ds.ids[0]]
+        frame = load_frame(tiny_dataset, info["scene"], info["frame"])
+        want = encode_u8(frame["depth_m"], split.p_min_m, split.p_max_m)
+        assert np.array_equal(np.rint(img[0].numpy() * 255).astype(np.uint8), want)
+        assert len(t["labels"]) == len(split.coco.imgToAnns[ds.ids[0]]) > 0
+        assert set(t["labels"].tolist()) <= {c["id"] for c in split.categories}
+        assert bool((t["boxes"][:, 2:] > t["boxes"][:, :2]).all())
+
+
 def test_augment_moves_depth_and_masks_together():
     rng_img = np.random.default_rng(1)
     depth = rng_img.uniform(0.6, 0.9, (20, 30)).astype(np.float32)
