@@ -55,6 +55,8 @@ def trials(config: str | Path | None, out: str | Path, model: str | None = None,
         import cv2
 
         atomic_write(out / "trials.png", lambda p: cv2.imwrite(str(p), pic))
+    else:
+        (out / "trials.png").unlink(missing_ok=True)  # no stale picture of an older run
     write_json(out / "config.json", resolved)
     write_text(out / "tables.md", text)
     means = {m: report.mean_rate(rows, cfg.rods, m) for m in cfg.methods}

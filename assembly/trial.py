@@ -263,7 +263,7 @@ class _Trial:
             return
         pb = self.pb
         w, h = 320, 240
-        eye = np.asarray(target) + np.array([0.16, -0.19, 0.15])
+        eye = np.asarray(target) + np.array([0.10, -0.17, 0.28])  # above the bin walls
         view = pb.computeViewMatrix(eye.tolist(), list(map(float, target)), [0, 0, 1])
         proj = pb.computeProjectionMatrixFOV(50, w / h, 0.05, 3.0)
         img = pb.getCameraImage(w, h, view, proj, renderer=pb.ER_TINY_RENDERER,
@@ -380,6 +380,7 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     why = t.move(T_grasp, cfg.approach_speed_m_s, on_approach)
     short = t.pose_error(T_grasp[:3, 3])
     if why or short > cfg.track_tol_m:
+        t.snapshot("grasp", T_grasp[:3, 3])
         res.reason = "approach_collision"
         res.detail = res.detail or f"stopped {1000 * short:.0f} mm short of the grasp pose"
         return res
