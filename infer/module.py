@@ -18,23 +18,9 @@ import torch
 
 from infer.files import FORMAT  # stamped into the TorchScript module and model.json
 
-CHANNELS = ("depth3", "normals")
-
-try:  # the training stage's encoder is the one truth about the input encoding
-    from train.encoding import encode
-except ModuleNotFoundError as e:  # train.encoding not there yet: contract's depth3 (eq. 1 / 255)
-    if e.name not in ("train", "train.encoding"):
-        raise
-
-    def encode(depth_m: torch.Tensor, p_min_m: float, p_max_m: float, channels: str) -> torch.Tensor:
-        """(H, W) metres -> (3, H, W) float in [0, 1]: eq. 1 as ``funcbin.depth.encode_u8`` / 255."""
-        if channels != "depth3":
-            raise RuntimeError("input channels '" + channels + "' need train.encoding")
-        d = depth_m.to(torch.float32)
-        valid = torch.isfinite(d) & (d > 0)
-        v = torch.round((d - p_min_m) / (p_max_m - p_min_m) * 255.0).clamp(1.0, 255.0)
-        v = torch.where(valid, v, torch.zeros_like(v)) / 255.0
-        return v.unsqueeze(0).expand(3, -1, -1).contiguous()
+# the training stage's encoder is the one truth about the input encoding; scripting
+# the wrapper compiles it into model.pt, so loading the file needs no training code
+from train.encoding import CHANNELS, encode
 
 
 class DepthMaskRCNN(torch.nn.Module):

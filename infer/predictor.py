@@ -59,6 +59,8 @@ class Predictor:
             raise UserError(f"depth image: expected one (H, W) array, got shape {tuple(t.shape)}")
         if not (t.is_floating_point() or t.dtype in (torch.uint16, torch.int16, torch.int32, torch.int64, torch.uint8)):
             raise UserError(f"depth image: dtype {t.dtype} is neither float metres nor integer millimetres")
+        if not t.is_floating_point() and t.device.type == "cpu":
+            t = t.to(torch.int32)  # millimetres; uint16 has few kernels off the CPU
         return t.to(self.device)
 
     def __call__(self, depth, score_threshold: float = 0.0):

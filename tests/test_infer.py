@@ -120,13 +120,17 @@ def bundle(checkpoint, dataset):
     return out
 
 
-def test_model_input_encoding_is_eq1_over_255():
-    from infer.module import encode
+def test_model_encodes_raw_depth_as_eq1_over_255_metres_or_millimetres(checkpoint):
+    from infer.build import eager_from_checkpoint
+    from infer.files import read_checkpoint
 
+    module, _ = eager_from_checkpoint(read_checkpoint(checkpoint), checkpoint)
     d = np.array([[0.0, 0.5, 0.7, 1.0, 1.3, np.nan]], np.float32)
-    got = encode(torch.from_numpy(d), P_MIN, P_MAX, "depth3")
-    assert got.shape == (3, 1, 6)
-    assert np.allclose(got.numpy(), encode_u8(d, P_MIN, P_MAX)[None].astype(np.float32) / 255)
+    want = encode_u8(d, P_MIN, P_MAX)[None].astype(np.float32) / 255
+    got = module.encode_depth(torch.from_numpy(d))
+    assert got.shape == (3, 1, 6) and np.allclose(got.numpy(), want)
+    mm = torch.from_numpy(m_to_mm(d))  # uint16
+    assert np.allclose(module.encode_depth(mm).numpy(), want)
 
 
 def test_model_json_names_taxonomy_categories_and_checkpoint_hash(bundle, checkpoint):
