@@ -42,6 +42,7 @@ def register(subparsers) -> None:
     a = sub.add_parser("audit", help="re-check every scene: floor, bin, interpenetration, re-draw rate")
     a.add_argument("dataset", metavar="D")
     a.add_argument("--json", dest="json_out", default=None, help="also write the report as JSON here")
+    a.add_argument("--no-progress", action="store_true", help="no progress bar")
     a.set_defaults(func=_audit)
 
 
@@ -102,7 +103,7 @@ def _audit(args) -> int:
     from datagen.audit import audit, format_report
     from funcbin.io import write_json
 
-    report = audit(args.dataset)
+    report = audit(args.dataset, progress=not args.no_progress)
     print(format_report(report))
     if args.json_out:
         write_json(args.json_out, report)
