@@ -202,11 +202,16 @@ def test_predict_on_dataset_scenes_writes_results_cocoeval_accepts(bundle, tiny_
     assert [im["id"] for im in written] == ids
     over = cv2.imread(str(tmp_path / "p" / written[0]["overlay"]))
     assert over.shape == (images[0]["height"], images[0]["width"], 3)
+    # inputs not all of one dataset (a PNG and an .npy in metres): ids 1..n in order;
     # nothing detected at score >= 2: the overlay is the eq. 1 grey image itself
-    depth = str(dataset / "scenes/000007/f00.depth.png")
-    assert cli(["predict", "--model", str(bundle), depth, "--out", str(tmp_path / "q"), "--score-threshold", "2"]) == 0
-    grey = cv2.imread(str(tmp_path / "q" / "overlays" / "000007_f00.overlay.png"))
-    assert np.array_equal(grey[..., 0], encode_u8(mm_to_m(cv2.imread(depth, -1)), P_MIN, P_MAX))
+    png = str(dataset / "scenes/000007/f00.depth.png")
+    np.save(tmp_path / "cam.npy", _scene(8)[0])
+    assert cli(["predict", "--model", str(bundle), png, str(tmp_path / "cam.npy"), "--out", str(tmp_path / "q"),
+                "--score-threshold", "2"]) == 0
+    written = json.loads((tmp_path / "q" / "images.json").read_text())["images"]
+    assert [(im["id"], im["overlay"]) for im in written] == [(1, "overlays/f00.overlay.png"), (2, "overlays/cam.overlay.png")]
+    grey = cv2.imread(str(tmp_path / "q" / "overlays" / "f00.overlay.png"))
+    assert np.array_equal(grey[..., 0], encode_u8(mm_to_m(cv2.imread(png, -1)), P_MIN, P_MAX))
     assert json.loads((tmp_path / "q" / "results.json").read_text()) == []
 
 
