@@ -101,6 +101,17 @@ def load_frame(dataset: str | Path, scene: int, frame: int) -> dict:
     return out
 
 
+def _decode(rle: dict) -> np.ndarray:
+    """COCO compressed RLE -> (H, W) bool (pycocotools)."""
+    import warnings
+
+    from pycocotools import mask as mask_utils
+
+    with warnings.catch_warnings():  # pycocotools' numpy-2 copy= notice, once per mask
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return mask_utils.decode(rle).astype(bool)
+
+
 class OracleMasks:
     """Ground-truth masks of dataset frames from ``annotations/{functions,objects}_{split}.json``.
 
@@ -137,8 +148,6 @@ class OracleMasks:
         return self._coco[split]
 
     def __call__(self, scene: int, frame: int) -> tuple[list[dict], list[dict]]:
-        from pycocotools import mask as mask_utils
-
         split = split_of(self.man, scene, self.root)
         fn, ob = self._split(split)
         img = fn["index"].get((int(scene), int(frame)))
@@ -159,7 +168,7 @@ class OracleMasks:
                     "category": name,
                     "function": function,
                     "region_class": cls,
-                    "mask": mask_utils.decode(a["segmentation"]).astype(bool),
+                    "mask": _decode(a["segmentation"]),
                     "score": 1.0,
                     "part_id": int(a["part_id"]) if a.get("part_id") is not None else None,
                 }
@@ -169,7 +178,7 @@ class OracleMasks:
         for a in sorted(ob["by"].get(oimg, []), key=lambda a: int(a["id"])):
             objects.append(
                 {
-                    "mask": mask_utils.decode(a["segmentation"]).astype(bool),
+                    "mask": _decode(a["segmentation"]),
                     "score": 1.0,
                     "part_id": int(a["part_id"]) if a.get("part_id") is not None else None,
                 }

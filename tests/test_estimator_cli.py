@@ -148,3 +148,28 @@ def test_cli_bad_input_is_one_line_exit_2(dataset, tmp_path, capsys):
     assert main(["estimate", "--model", str(tmp_path / "m.pt"), "--dataset", str(dataset), "--scene", "1",
                  "--out", str(tmp_path / "y")]) == 2
     assert "model not found" in capsys.readouterr().err
+
+
+def test_oracle_on_the_datagen_tiny_dataset(tiny_dataset, tmp_path, capsys):
+    # datagen's own dataset (physics piles of rods A-D, 160x120): every frame of the
+    # train and test splits gets an estimate whose A is within 5 mm of the assembly
+    # hole's centre and whose G lies on a grasping region; with object_recog (w3 = 1)
+    # G and A are on one part
+    out = tmp_path / "ev"
+    for split in ("train", "test"):
+        assert main(["estimate-eval", "--oracle", "--dataset", str(tiny_dataset), "--split", split,
+                     "--config", "configs/estimator/paper.yaml", "--out", str(out)]) == 0
+        f = json.loads(out.with_suffix(".json").read_text())["summary"]["function"]
+        assert f["estimated"] == f["frames"] > 0
+        assert f["a_within_5mm"] == 1.0 and f["g_on_grasping"] == 1.0 and f["same_part"] == 1.0
+    capsys.readouterr()
+    est_dir = tmp_path / "est"
+    assert main(["estimate", "--oracle", "--dataset", str(tiny_dataset), "--split", "test",
+                 "--out", str(est_dir)]) == 0
+    summary = json.loads((est_dir / "summary.json").read_text())
+    for fr in summary["frames"]:
+        est = json.loads((est_dir / f"{fr['scene']:06d}_f{fr['frame']:02d}.estimate.json").read_text())
+        c = est["candidates"][0]
+        # A in the world: near the bin floor (z = 0), inside the rods' reach
+        assert -0.01 < c["A"]["position_world"][2] < 0.15
+        assert len(c["G"]["angles_rad"]) == 3
