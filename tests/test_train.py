@@ -243,27 +243,24 @@ def test_non_finite_loss_stops_with_a_message(syn, tmp_path):
 # ---------------------------------------------------------------- DDP
 
 
-def _ddp_script(tmp_path: Path, ds: Path, out: Path) -> Path:
+DDP_CFG = dict(epochs=1, optim={"warmup_steps": 0, "lr": 0.005})
+
+
+def test_torchrun_two_processes_agree_with_one(syn, tmp_path):
     script = tmp_path / "run_ddp.py"
     script.write_text(
         "import sys, torch\n"
         "torch.set_num_threads(1)\n"
         f"sys.path.insert(0, {str(ROOT)!r})\n"
-        "from tests.test_train import tiny_cfg\n"
+        "from tests.test_train import DDP_CFG, tiny_cfg\n"
         "from train.train import main\n"
-        "main(tiny_cfg(epochs=1, optim={'warmup_steps': 0, 'lr': 0.005}), sys.argv[1], sys.argv[2], show_progress=False)\n"
+        "main(tiny_cfg(**DDP_CFG), sys.argv[1], sys.argv[2], show_progress=False)\n"
     )
-    return script
-
-
-def test_torchrun_two_processes_agree_with_one(syn, tmp_path):
-    script = _ddp_script(tmp_path, syn, tmp_path)
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node"]
-    for n, out in ((2, "ddp"), (1, "one")):
-        r = subprocess.run([*torchrun, str(n), str(script), str(syn), str(tmp_path / out)],
-                           env=env, capture_output=True, text=True, timeout=300)
-        assert r.returncode == 0, r.stderr[-3000:]
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+                        str(script), str(syn), str(tmp_path / "ddp")],
+                       env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    main(tiny_cfg(**DDP_CFG), syn, tmp_path / "one", show_progress=False)  # one process, same global batch
     a = torch.load(tmp_path / "ddp" / "last.pt", weights_only=True)
     b = torch.load(tmp_path / "one" / "last.pt", weights_only=True)
     assert a["step"] == 3 and b["step"] == 3  # 5 images, global batch 2 -> 3 steps
