@@ -39,7 +39,7 @@ def ours(cfg, n_scenes: int, out: Path) -> dict:
     frames, rss = 0, []
     t0, c0 = time.perf_counter(), time.process_time()
     for i in range(n_scenes):
-        scene_json, records, files, res = gen.scene(i, out)
+        scene_json, records, files, res = gen.scene(i)
         t = time.perf_counter()
         write_scene(out, i, scene_json, records, files)
         res.times["write"] = res.times.get("write", 0.0) + time.perf_counter() - t

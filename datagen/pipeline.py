@@ -196,11 +196,11 @@ class Generator:
         return look_at(eye, target)
 
     # -- one scene -----------------------------------------------------------------
-    def scene(self, i: int, out_dir: Path | None) -> tuple[dict, dict, dict[str, bytes], SceneResult]:
+    def scene(self, i: int) -> tuple[dict, dict, dict[str, bytes], SceneResult]:
         """Generate scene ``i``: (scene.json dict, COCO records, {file name: bytes}, result)."""
         import cv2
 
-        from datagen import coco, sensor
+        from datagen import coco, physics, sensor
         from funcbin.depth import m_to_mm
         from labels import taxonomy
 
@@ -244,8 +244,6 @@ class Generator:
                 removed.append(ids[top])
                 live.remove(top)
                 self.sim.remove(top)
-                from datagen import physics
-
                 _s, why = physics.settle_or_reason(self.sim, live, cfg.physics.settle,
                                                    max_steps=cfg.physics.settle.pick_max_steps)
                 if why is None:
@@ -369,7 +367,7 @@ def _worker_init(cfg: DatasetConfig, source: str, out_dir: str, log_level: int):
 
 def _worker_scene(i: int) -> SceneResult:
     gen: Generator = _WORKER["gen"]
-    scene_json, records, files, result = gen.scene(i, _WORKER["out"])
+    scene_json, records, files, result = gen.scene(i)
     t = time.perf_counter()
     write_scene(_WORKER["out"], i, scene_json, records, files)
     result.times["write"] = result.times.get("write", 0.0) + time.perf_counter() - t
@@ -451,7 +449,7 @@ def generate(cfg: DatasetConfig, out_dir: str | Path, workers: int = 1, shard: t
     done = complete_scenes(out_dir)
     todo = [i for i in range(cfg.scenes) if i % n == k and i not in done]
     # decompositions once, before the workers start (they find them in the cache)
-    Generator_assets_only(cfg, source)
+    prepare_collision_objs(cfg, source)
     summary = {"written": 0, "frames": 0, "redraws": Counter(), "times": Counter(), "skipped": len(done)}
     t0 = time.perf_counter()
     bar = tqdm(total=len(todo), unit="scene", disable=not progress or not todo, desc="dataset")
@@ -492,7 +490,7 @@ def generate(cfg: DatasetConfig, out_dir: str | Path, workers: int = 1, shard: t
     return summary
 
 
-def Generator_assets_only(cfg: DatasetConfig, source: str) -> None:  # noqa: N802
+def prepare_collision_objs(cfg: DatasetConfig, source: str) -> None:
     """Compute (cache) every part's collision OBJ in this process."""
     from datagen import decompose
 

@@ -91,10 +91,10 @@ def test_killed_run_resumed_equals_straight_run(cfg, straight, tmp_path, monkeyp
     out = tmp_path / "ds"
     real = pipeline.Generator.scene
 
-    def crash_at_1(self, i, out_dir):
+    def crash_at_1(self, i):
         if i == 1:
             raise RuntimeError("worker killed")
-        return real(self, i, out_dir)
+        return real(self, i)
 
     monkeypatch.setattr(pipeline.Generator, "scene", crash_at_1)
     with pytest.raises(RuntimeError, match="worker killed"):
