@@ -3,10 +3,27 @@
 ``load_part(path)`` reads a palette-painted mesh or mesh + ``.labels.json`` sidecar,
 ``save_part(part, path)`` writes both, ``check_part(part)`` lists what breaks the
 sanity and functional-consistency rules of the part's family.
+
+The names below load on first use, so ``from labels import taxonomy`` (and with it
+``funcbin --help``) stays free of numpy and trimesh.
 """
 
-from labels.consistency import Finding, check_part
-from labels.part import Hole, Part, Region
-from labels.partio import load_part, save_part
+from importlib import import_module
 
-__all__ = ["Finding", "Hole", "Part", "Region", "check_part", "load_part", "save_part"]
+_LAZY = {
+    "Finding": "labels.consistency",
+    "check_part": "labels.consistency",
+    "Hole": "labels.part",
+    "Part": "labels.part",
+    "Region": "labels.part",
+    "load_part": "labels.partio",
+    "save_part": "labels.partio",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'labels' has no attribute {name!r}")
