@@ -73,6 +73,9 @@ def _generate(args) -> int:
     print(f"{args.out}: {s['written']} scenes written ({s['skipped']} already there), {s['frames']} frames "
           f"in {s['elapsed_s']:.1f} s ({fps:.2f} frames/s); re-draws: {red}; "
           f"physics {t.get('physics', 0):.1f} s, render {t.get('render', 0):.1f} s, write {t.get('write', 0):.1f} s")
+    if s["rss_mb"]:
+        print("worker RSS MB (first scene -> last, max): " + "; ".join(
+            f"{a:.0f} -> {b:.0f}, {m:.0f}" for a, b, m in s["rss_mb"].values()))
     if s["finalized"]:
         print(f"{args.out}: complete ({cfg.scenes} scenes): dataset.json and annotations/ written")
     else:

@@ -90,6 +90,8 @@ class SceneResult:
     redraws: dict
     pick_stops: dict
     times: dict = field(default_factory=dict)
+    pid: int = 0
+    rss_mb: float = 0.0  # the worker's resident memory after this scene
 
 
 class Generator:
@@ -371,7 +373,19 @@ def _worker_scene(i: int) -> SceneResult:
     t = time.perf_counter()
     write_scene(_WORKER["out"], i, scene_json, records, files)
     result.times["write"] = result.times.get("write", 0.0) + time.perf_counter() - t
+    result.pid, result.rss_mb = os.getpid(), _rss_mb()
     return result
+
+
+def _rss_mb() -> float:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return 0.0
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -450,7 +464,8 @@ def generate(cfg: DatasetConfig, out_dir: str | Path, workers: int = 1, shard: t
     todo = [i for i in range(cfg.scenes) if i % n == k and i not in done]
     # decompositions once, before the workers start (they find them in the cache)
     prepare_collision_objs(cfg, source)
-    summary = {"written": 0, "frames": 0, "redraws": Counter(), "times": Counter(), "skipped": len(done)}
+    summary = {"written": 0, "frames": 0, "redraws": Counter(), "times": Counter(), "skipped": len(done),
+               "rss_mb": {}}
     t0 = time.perf_counter()
     bar = tqdm(total=len(todo), unit="scene", disable=not progress or not todo, desc="dataset")
 
@@ -459,6 +474,8 @@ def generate(cfg: DatasetConfig, out_dir: str | Path, workers: int = 1, shard: t
         summary["frames"] += res.frames
         summary["redraws"].update(res.redraws)
         summary["times"].update(res.times)
+        first = summary["rss_mb"].setdefault(res.pid, [res.rss_mb, res.rss_mb, res.rss_mb])
+        first[1], first[2] = res.rss_mb, max(first[2], res.rss_mb)  # [first, last, max]
         el = time.perf_counter() - t0
         bar.set_postfix_str(f"{summary['frames'] / max(el, 1e-9):.2f} frames/s")
         bar.update(1)
