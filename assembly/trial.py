@@ -358,7 +358,7 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
 
     # --- approach --------------------------------------------------------------------
     def on_approach(p_cmd):
-        push: dict[int, float] = {}
+        push: dict[tuple[int, int], float] = {}  # (gripper link, part id) -> N
         for lk, b, _, f in g.contacts():
             if b in t.static and b != t.shaft:
                 res.detail = f"{_LINKS[lk]} touched the {'floor' if b == t.floor else 'bin'}"
