@@ -205,7 +205,10 @@ def _view_cos(point: np.ndarray, normal: np.ndarray) -> float:
 
 def _estimate_function(depth, K, masks, cfg, T_world_cam, objects):
     if not masks:
-        raise UserError("masks: empty scene: no function masks; nothing to estimate in this frame")
+        raise UserError(
+            "masks: empty scene: no function masks (nothing in view, or the model detected "
+            "nothing above min_score); nothing to estimate in this frame"
+        )
     w = cfg.weights
     if w.w3 != 0 and objects is None:
         raise UserError(
