@@ -286,3 +286,20 @@ def test_model_detections_become_masks_with_taxonomy_functions():
     assert c["part_id"] is None
     objs = model_objects(FakePredictor(), depth, 0.5, 0.95)
     assert objs == []
+
+
+def test_bolt_without_action_assist_takes_its_action_mask_directly():
+    # a bolt lying flat: head (grasping) 20 x 20 mm, shank (action) 40 x 12 mm beside it
+    depth = np.full((480, 640), 0.8, np.float32)
+    inst = np.zeros(depth.shape, np.int32)
+    head = S.add_block(depth, inst, K, (0.0, 0.0), (0.02, 0.02), 0.78)
+    shank = S.add_block(depth, inst, K, (0.03, 0.0), (0.04, 0.012), 0.786)
+    cats = {c["name"]: c for c in taxonomy.categories("bolt")}
+    masks = [
+        {"category": n, "function": cats[n]["function"], "region_class": cats[n]["region_class"],
+         "mask": m, "score": 1.0, "part_id": 1}
+        for n, m in (("grasping", head), ("action", shank))
+    ]
+    c = estimate(depth, K, masks, EstimatorConfig())["candidates"][0]
+    assert np.allclose(c["A"]["position_cam"], [0.03, 0.0, 0.786], atol=1e-3)  # the shank's centroid
+    assert head[_pixel(c["G"]["position_cam"])]
