@@ -109,6 +109,8 @@ class EstimatorConfig:
     # action regions seen more obliquely than this (normal vs viewing ray) are left out:
     # their planes and hole centres are unreliable (the paper's most common failure)
     max_tilt_deg: float = 60.0
+    # hole masks (class of a ring) become action regions where no ring encloses a hole
+    action_from_masks: bool = False
 
     def __post_init__(self):
         if self.method not in METHODS:

@@ -165,9 +165,10 @@ def test_same_input_same_bytes_and_depth_encodings():
     assert abs(a8[2] - ROD.big_centre[2]) < step
 
 
-def test_an_open_ring_gives_no_action_region():
-    # a rod lying across the big ring breaks it: no hole is enclosed (4.2.2), so the
-    # function method falls back to nothing for that ring and says so
+def test_an_open_ring_gives_no_action_region_unless_its_hole_mask_is_used():
+    # a thin part lying across the big ring breaks it: no hole is enclosed (4.2.2); the
+    # paper's rule then gives no action region; with action_from_masks the hole mask
+    # (a model's or the dataset's) is measured on the ring around it
     depth, _, _, masks, _ = _scene([ROD])
     ring = next(m for m in masks if m["category"] == "action_assist_big_end")
     cut = ring["mask"].copy()
@@ -176,6 +177,18 @@ def test_an_open_ring_gives_no_action_region():
     broken = [dict(m, mask=cut) if m is ring else m for m in masks]
     with pytest.raises(UserError, match="no action region"):
         estimate(depth, K, broken, EstimatorConfig())
+    on = EstimatorConfig(action_from_masks=True)
+    c = estimate(depth, K, broken, on)["candidates"][0]
+    assert np.linalg.norm(np.array(c["A"]["position_cam"]) - ROD.big_centre) < 1.5e-3
+    # a model's ring mask with its hole filled in: the hole mask gives the action region
+    filled = [dict(m, mask=m["mask"] | next(h["mask"] for h in masks if h["category"] == "action_big_end"))
+              if m is ring else m for m in masks]
+    c = estimate(depth, K, filled, on)["candidates"][0]
+    assert np.linalg.norm(np.array(c["A"]["position_cam"]) - ROD.big_centre) < 1.5e-3
+    # without hole masks the open ring gives nothing
+    no_holes = [m for m in broken if m["function"] != "action"]
+    with pytest.raises(UserError, match="no action region"):
+        estimate(depth, K, no_holes, on)
 
 
 def test_bad_input_is_one_clear_error():

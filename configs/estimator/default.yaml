@@ -27,3 +27,4 @@ min_region_px: 30         # smaller regions (and holes) are ignored
 plane_inlier_m: 0.003     # ring top-face inliers for the hole's plane and circle fit
 same_object_fraction: 0.5 # object_recog: share of a region inside one object mask
 max_tilt_deg: 60.0        # action regions seen more obliquely (normal vs view ray) are left out
+action_from_masks: false  # true: hole masks where no ring encloses a hole (a model filling it in) become action regions
