@@ -54,50 +54,16 @@ def split_frames(dataset: str | Path, split: str) -> list[tuple[int, int]]:
     return sorted({(int(im["scene"]), int(im["frame"])) for im in coco["images"]})
 
 
-def _png(path: Path) -> np.ndarray:
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise UserError(f"{path}: missing or not a PNG; regenerate the scene")
-    return img
-
-
 def load_frame(dataset: str | Path, scene: int, frame: int) -> dict:
-    """One frame: ``depth_m``, ``instance``, ``function``, ``region``, ``hole``, ``K``,
-    ``T_world_cam``, ``entry`` (the frame's entry of scene.json) and ``scene_json``.
+    """One frame through ``datagen.io.load_frame`` (CONTRACTS.md): ``depth_m``,
+    ``instance``, ``function``, ``region``, ``hole``, ``K``, ``T_world_cam``, plus
+    ``entry`` (the frame's entry of scene.json) and ``scene_json`` (scene.json without
+    its frames)."""
+    from datagen.io import load_frame as _load
 
-    Uses ``datagen.io.load_frame`` when the datagen stage provides it; otherwise reads
-    the PNGs and scene.json of CONTRACTS.md directly.
-    """
-    root = Path(dataset)
-    sdir = root / "scenes" / f"{int(scene):06d}"
-    sj = _read_json(sdir / "scene.json", f"scene {scene}")
-    entry = next((f for f in sj.get("frames", []) if int(f["frame"]) == int(frame)), None)
-    if entry is None:
-        have = [int(f["frame"]) for f in sj.get("frames", [])]
-        raise UserError(f"{sdir / 'scene.json'}: no frame {frame}; frames here: {have}")
-    try:
-        from datagen.io import load_frame as _datagen_load
-    except ImportError:
-        _datagen_load = None
-    if _datagen_load is not None:
-        out = dict(_datagen_load(root, int(scene), int(frame)))
-    else:
-        from funcbin.depth import mm_to_m
-
-        base = sdir / f"f{int(frame):02d}"
-        out = {"depth_m": mm_to_m(_png(Path(f"{base}.depth.png")))}
-        for key in ("instance", "function", "region", "hole"):
-            p = Path(f"{base}.{key}.png")
-            out[key] = _png(p) if p.exists() else np.zeros(out["depth_m"].shape, np.uint16)
-        cam = entry["camera"]
-        out["K"] = np.asarray(cam["K"], dtype=np.float64)
-        out["T_world_cam"] = np.asarray(cam["T_world_cam"], dtype=np.float64)
-    out.setdefault("K", np.asarray(entry["camera"]["K"], dtype=np.float64))
-    out.setdefault("T_world_cam", np.asarray(entry["camera"]["T_world_cam"], dtype=np.float64))
-    out["entry"] = entry
-    out["scene_json"] = sj
+    out = dict(_load(Path(dataset), int(scene), int(frame)))
+    out["entry"] = out["frame"]
+    out["scene_json"] = out["scene"]
     return out
 
 

@@ -140,7 +140,7 @@ def test_estimate_eval_table_meets_the_targets_on_flat_rods(dataset, tmp_path, c
 def test_cli_bad_input_is_one_line_exit_2(dataset, tmp_path, capsys):
     assert main(["estimate", "--oracle", "--dataset", str(dataset), "--scene", "9", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip()
-    assert "scene 9" in err and len(err.splitlines()) == 1
+    assert "000009" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "x").exists()  # nothing written
     assert main(["estimate", "--oracle", "--dataset", str(tmp_path / "none"), "--scene", "1",
                  "--out", str(tmp_path / "y")]) == 2
