@@ -101,7 +101,8 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam):
 
     col, row = peak.px
     z_ref = float(depth[row, col]) or peak.tip_depth_m
-    reach = int(np.ceil(cfg.gripper.opening_m * K[0, 0] / max(0.8 * z_ref, 1e-3)))
+    # the local normal uses the region within half the opening of G: crop just that
+    reach = int(np.ceil(0.6 * max(cfg.gripper.opening_m, 0.02) * K[0, 0] / max(0.8 * z_ref, 1e-3)))
     box = (max(row - reach, 0), row + reach + 1, max(col - reach, 0), col + reach + 1)
     r0, _, c0, _ = box
     cloud = crop_cloud(depth, K, box)
