@@ -339,16 +339,17 @@ def _estimate_baseline(depth, K, cfg, T_world_cam, objects):
     if not objects:
         raise UserError("objects: empty scene: no object masks; nothing to estimate in this frame")
     cands = []
+    cos_max = np.cos(np.radians(cfg.max_tilt_deg))
     for i, o in enumerate(objects):
         mask = o["mask"]
         box = bbox_of(mask)
         if box is None:
             continue
-        if int((mask[box[0] : box[1], box[2] : box[3]] & (depth[box[0] : box[1], box[2] : box[3]] > 0)).sum()) < cfg.min_region_px:
+        r0, r1, c0, c1 = box
+        if int((mask[r0:r1, c0:c1] & (depth[r0:r1, c0:c1] > 0)).sum()) < cfg.min_region_px:
             continue
         # hole detection: the most visible hole inside the part's mask
         hole = None
-        cos_max = np.cos(np.radians(cfg.max_tilt_deg))
         for hm in inner_components(mask, cfg.min_region_px):
             hole = hole_region(
                 i, None, mask, hm, depth, K, cfg.plane_inlier_m, cfg.action_point, o.get("part_id")
