@@ -40,6 +40,8 @@ class Gripper:
     finger_thickness_m: float = 0.010
     insertion_depth_m: float = 0.020
     min_insertion_m: float = 0.004
+    # G's insertion_m keeps the tips this far above the highest surface under the fingers
+    tip_clearance_m: float = 0.002
 
     def __post_init__(self):
         for name in ("opening_m", "finger_width_m", "finger_thickness_m", "insertion_depth_m"):
@@ -47,6 +49,8 @@ class Gripper:
                 raise ValueError(f"gripper.{name}: must be > 0")
         if not 0 < self.min_insertion_m <= self.insertion_depth_m:
             raise ValueError("gripper.min_insertion_m: must be in (0, insertion_depth_m]")
+        if self.tip_clearance_m < 0:
+            raise ValueError("gripper.tip_clearance_m: must be >= 0")
 
 
 @dataclass
@@ -57,7 +61,13 @@ class Graspability:
     surface (metres); ``opening_px`` the opening's size in pixels the map is computed
     at (the region of interest is scaled down to it; 0 = full resolution);
     ``median_px`` median filter against depth speckle (1 = off);
-    ``min_contact_fraction`` share of the gap the region must cover.
+    ``min_contact_fraction`` share of the gap the region must cover;
+    ``across_long_axis``: close the jaws across the region's principal (long) axis in
+    the plane of its top face (a parallel gripper squares a bar it closes on
+    obliquely, turning the part in the grip), the map computed at that angle only and
+    the ``orientations`` searched only when it collides everywhere; regions whose
+    in-plane variance ratio is below ``min_elongation`` have no long axis and get the
+    search.
     """
 
     orientations: int = 8
@@ -65,8 +75,12 @@ class Graspability:
     opening_px: float = 40.0
     median_px: int = 3
     min_contact_fraction: float = 0.1
+    across_long_axis: bool = True
+    min_elongation: float = 2.0
 
     def __post_init__(self):
+        if self.min_elongation < 1:
+            raise ValueError("graspability.min_elongation: must be >= 1 (a variance ratio)")
         if self.orientations < 1:
             raise ValueError("graspability.orientations: must be >= 1")
         if self.sigma_m < 0:
@@ -105,6 +119,8 @@ class EstimatorConfig:
     min_score: float = 0.5  # model detections below this are dropped
     min_region_px: int = 30  # regions (and holes) smaller than this are ignored
     plane_inlier_m: float = 0.003  # ring top-surface inliers for the circle fit
+    # top-face inliers of the RANSAC plane giving G's approach (and the long axis)
+    approach_inlier_m: float = 0.002
     same_object_fraction: float = 0.5  # object_recog: share of a region inside the object mask
     # action regions seen more obliquely than this (normal vs viewing ray) are left out:
     # their planes and hole centres are unreliable (the paper's most common failure)
@@ -121,6 +137,8 @@ class EstimatorConfig:
             )
         if not 0 <= self.mask_threshold <= 1:
             raise ValueError("mask_threshold: must be in [0, 1]")
+        if self.approach_inlier_m <= 0:
+            raise ValueError("approach_inlier_m: must be > 0")
         if self.min_region_px < 1:
             raise ValueError("min_region_px: must be >= 1")
         if not 0 < self.max_tilt_deg <= 90:

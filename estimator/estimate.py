@@ -95,8 +95,41 @@ def _box_distances(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return np.linalg.norm(gap, axis=1)
 
 
-def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam):
-    """G of the contract from a Graspability peak: position, approach, jaw axis, angles."""
+def across_jaw(points: np.ndarray, K: np.ndarray, cfg: EstimatorConfig):
+    """Jaw direction across the grasp region's long axis: ``(jaw (3,) camera frame,
+    jaw angle in the image (rad, [0, pi)))``, or None when the region has no long axis.
+
+    A parallel gripper closing on a bar obliquely squares it between its pads: the part
+    turns in the grip and whatever the robot measured on it (A) moves. So the jaws
+    close across the region's principal axis: PCA of its top-face points (RANSAC plane,
+    side walls out) in that plane; the jaw axis is normal x long axis.
+    """
+    gcfg = cfg.graspability
+    if not gcfg.across_long_axis or len(points) < 10:
+        return None
+    _, n, keep = geometry.fit_plane_ransac(points, cfg.approach_inlier_m)
+    top = points[keep]
+    if len(top) < 10:
+        return None
+    axis, elong = geometry.long_axis(top, n)
+    if elong < gcfg.min_elongation:
+        return None
+    jaw = np.cross(n, axis)
+    jaw /= np.linalg.norm(jaw)
+    from funcbin.depth import project
+
+    c = top.mean(axis=0)
+    uv = project(np.vstack([c, c + 0.01 * jaw]), K)
+    d = uv[1] - uv[0]
+    return jaw, float(np.arctan2(d[1], d[0]) % np.pi)
+
+
+def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_hint=None):
+    """G of the contract from a Graspability peak: position, approach, jaw axis, angles.
+
+    ``jaw_hint``: the across-the-long-axis jaw direction (camera frame) the peak was
+    computed for; None (or a fallback peak): the jaw is the peak's image angle.
+    """
     from scipy.spatial.transform import Rotation
 
     col, row = peak.px
@@ -117,15 +150,28 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam):
     # local surface normal: region points within half the opening of G
     pts = cloud[m]
     near = pts[np.linalg.norm(pts - pos, axis=1) <= max(cfg.gripper.opening_m / 2, 0.01)]
-    _, n = geometry.fit_plane(near if len(near) >= 6 else pts)
+    # the top face only (RANSAC): a bar's visible side walls would tilt a plain fit
+    c_top, n, _ = geometry.fit_plane_ransac(near if len(near) >= 6 else pts, cfg.approach_inlier_m)
     approach = -n  # from the gripper into the part
-    d = np.array([np.cos(peak.jaw_angle_rad), np.sin(peak.jaw_angle_rad)])
-    uv = np.array([col + 0.5, row + 0.5])
-    ends = np.vstack([uv - 5 * d, uv + 5 * d])
-    p2 = geometry.intersect_plane(geometry.pixel_rays(ends[:, 0], ends[:, 1], K), pos, n)
-    jaw = p2[1] - p2[0]
+    # G on the top face through the (sub-pixel) grasp centre
+    on_top = geometry.intersect_plane(geometry.pixel_rays([peak.u], [peak.v], K), c_top, n)[0]
+    if np.isfinite(on_top).all() and np.linalg.norm(on_top - pos) < 0.02:
+        pos = on_top
+    if jaw_hint is not None and not peak.fallback:
+        jaw = np.asarray(jaw_hint, dtype=np.float64).copy()
+    else:
+        d = np.array([np.cos(peak.jaw_angle_rad), np.sin(peak.jaw_angle_rad)])
+        uv = np.array([col + 0.5, row + 0.5])
+        ends = np.vstack([uv - 5 * d, uv + 5 * d])
+        p2 = geometry.intersect_plane(geometry.pixel_rays(ends[:, 0], ends[:, 1], K), pos, n)
+        jaw = p2[1] - p2[0]
     jaw -= (jaw @ n) * n
     jaw /= np.linalg.norm(jaw)
+    # how deep past G the tips go: Graspability's tip depth, kept tip_clearance_m above
+    # the highest surface under the fingers (depth along the view, a bound along the approach)
+    gr = cfg.gripper
+    tip = min(peak.free_depth_m - gr.tip_clearance_m, peak.tip_depth_m)
+    insertion = max(tip - float(pos[2]), gr.min_insertion_m)
     if jaw[0] < -1e-9 or (abs(jaw[0]) <= 1e-9 and jaw[1] < 0):
         jaw = -jaw  # the jaws are symmetric: one sign, for stable output
     R_cam = np.column_stack([jaw, np.cross(approach, jaw), approach])
@@ -136,6 +182,7 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam):
         "position_world": None,
         "approach_world": None,
         "jaw_axis_world": None,
+        "insertion_m": round(float(insertion), 6),
     }
     R = R_cam
     if T_world_cam is not None:
@@ -285,6 +332,7 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects):
     use_obj = bool(objects) and w.w3 != 0
     obj_g = [_object_of(g, objects, cfg.same_object_fraction) for g in grasping] if use_obj else None
     peaks: dict[int, GraspPeak | None] = {}
+    hints: dict[int, tuple | None] = {}
     cands = []
     for j, x in enumerate(action):
         obj_x = _object_of(x, objects, cfg.same_object_fraction) if use_obj else None
@@ -307,7 +355,9 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects):
         i = int(np.argmax(scores))
         if i not in peaks:
             g = grasping[i]
-            peaks[i] = graspability(depth, K, g.mask, cfg.gripper, cfg.graspability, g.bbox)
+            hints[i] = across_jaw(g.points, K, cfg)
+            ang = hints[i][1] if hints[i] is not None else None
+            peaks[i] = graspability(depth, K, g.mask, cfg.gripper, cfg.graspability, g.bbox, ang)
         peak = peaks[i]
         if peak is None:
             log.info("action region %d: its grasping region %d has no graspable position", j, i)
@@ -318,7 +368,9 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects):
             part = objects[obj_g[i]].get("part_id")
         cands.append(
             {
-                "G": _grasp_params(peak, y.mask, depth, K, cfg, T_world_cam),
+                "G": _grasp_params(
+                    peak, y.mask, depth, K, cfg, T_world_cam, hints[i][0] if hints[i] else None
+                ),
                 "A": _action_params(x.action_point, T_world_cam),
                 "pair_score": round(float(scores[i]), 6),
                 "grasp_confidence": round(float(peak.confidence), 6),
@@ -359,12 +411,17 @@ def _estimate_baseline(depth, K, cfg, T_world_cam, objects):
             hole = None
         if hole is None:
             continue
-        peak = graspability(depth, K, mask, cfg.gripper, cfg.graspability, box)
+        # the same gripper rule as the function method, on the whole part
+        pts = crop_cloud(depth, K, box)[mask[r0:r1, c0:c1] & (depth[r0:r1, c0:c1] > 0)]
+        hint = across_jaw(pts, K, cfg)
+        peak = graspability(
+            depth, K, mask, cfg.gripper, cfg.graspability, box, hint[1] if hint else None
+        )
         if peak is None:
             continue
         cands.append(
             {
-                "G": _grasp_params(peak, mask, depth, K, cfg, T_world_cam),
+                "G": _grasp_params(peak, mask, depth, K, cfg, T_world_cam, hint[0] if hint else None),
                 "A": _action_params(hole.action_point, T_world_cam),
                 "pair_score": None,
                 "grasp_confidence": round(float(peak.confidence), 6),

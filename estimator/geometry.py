@@ -127,3 +127,69 @@ def pair_score(xn, yn, distance_m: float, same_object: bool, w1: float, w2: floa
     return (
         w1 * normal_term(xn, yn) + w2 * (1.0 - float(distance_m)) + w3 * (1.0 if same_object else 0.0)
     )
+
+
+def fit_plane_ransac(points: np.ndarray, inlier_m: float, iters: int = 48, max_points: int = 600):
+    """Plane of the dominant flat face of ``points`` (n, 3): RANSAC, then least squares.
+
+    Deterministic (fixed sampling seed). Planes from random triples of (at most
+    ``max_points`` evenly spaced) points are scored by their inliers within
+    ``inlier_m``; the best one is refitted (least squares) on its inliers twice. A
+    bar's visible side walls and a neighbour's edge inside the crop drop out, where a
+    plain least-squares fit tilts toward them. Returns ``(centroid, normal toward the
+    camera, inlier mask (n,) bool)``; fewer than 3 inliers: the least-squares plane.
+    """
+    p_all = np.asarray(points, dtype=np.float64)
+    n_all = len(p_all)
+    if n_all < 6:
+        c, n = fit_plane(p_all)
+        return c, n, np.ones(n_all, dtype=bool)
+    p = p_all[np.linspace(0, n_all - 1, min(n_all, max_points)).astype(np.int64)]
+    rng = np.random.default_rng(0)
+    tri = rng.integers(0, len(p), size=(iters, 3))
+    a, b, c3 = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
+    nrm = np.cross(b - a, c3 - a)
+    ln = np.linalg.norm(nrm, axis=1)
+    good = ln > 1e-12
+    best_c, best_n = fit_plane(p)
+    best_k = int((np.abs((p - best_c) @ best_n) <= inlier_m).sum())
+    if good.any():
+        nrm = nrm[good] / ln[good, None]
+        dist = np.abs((p[None, :, :] - a[good][:, None, :]) @ nrm[..., None])[..., 0]  # (k, n)
+        counts = (dist <= inlier_m).sum(axis=1)
+        k = int(np.argmax(counts))
+        if counts[k] > best_k:
+            best_c, best_n = a[good][k], nrm[k]
+    c, n = best_c, best_n
+    for _ in range(2):
+        keep = np.abs((p_all - c) @ n) <= inlier_m
+        if keep.sum() < 3:
+            break
+        c, n = fit_plane(p_all[keep])
+    keep = np.abs((p_all - c) @ n) <= inlier_m
+    if keep.sum() < 3:
+        c, n = fit_plane(p_all)
+        keep = np.ones(n_all, dtype=bool)
+    if n[2] > 0:
+        n = -n
+    return c, n / np.linalg.norm(n), keep
+
+
+def long_axis(points: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, float]:
+    """Principal (long) axis of ``points`` (n, 3) in the plane with ``normal``.
+
+    PCA of the points projected onto the plane. Returns ``(unit axis (3,),
+    elongation)``: elongation = ratio of the two in-plane variances (>= 1; 1 = no
+    preferred direction, a bar of length L and width w gives about (L / w)^2).
+    """
+    e1, e2 = plane_basis(normal)
+    q = np.asarray(points, dtype=np.float64)
+    q = q - q.mean(axis=0)
+    xy = np.column_stack([q @ e1, q @ e2])
+    vals, vecs = np.linalg.eigh(xy.T @ xy)
+    v = vecs[:, 1]
+    axis = v[0] * e1 + v[1] * e2
+    axis /= np.linalg.norm(axis)
+    if axis[0] < -1e-9 or (abs(axis[0]) <= 1e-9 and axis[1] < 0):
+        axis = -axis
+    return axis, float(vals[1] / max(vals[0], 1e-18))

@@ -59,6 +59,8 @@ class GraspPeak:
     confidence: float
     tip_depth_m: float
     px: tuple[int, int]
+    free_depth_m: float = FREE_DEPTH_M
+    fallback: bool = False
 
 
 def _odd(x: float) -> int:
@@ -114,11 +116,15 @@ def graspability(
     gripper: Gripper,
     cfg: GraspabilityConfig,
     bbox: tuple[int, int, int, int] | None = None,
+    jaw_angle_rad: float | None = None,
 ) -> GraspPeak | None:
     """Best parallel-jaw grasp on ``region_mask`` (H, W) bool of ``depth_m`` (H, W) metres.
 
     ``bbox``: (r0, r1, c0, c1) of the region when known (saves a pass over the image).
-    Returns None when no position of the region is graspable.
+    ``jaw_angle_rad``: a prescribed jaw angle in the image (e.g. across a bar): the map
+    is computed at that angle only, Graspability choosing the position; only when no
+    position is graspable there are the ``cfg.orientations`` angles searched (the
+    peak's ``fallback`` is then True). Returns None when no position is graspable.
     """
     import cv2
 
@@ -163,12 +169,58 @@ def graspability(
 
     ins, min_ins = gripper.insertion_depth_m, gripper.min_insertion_m
     sigma_px = cfg.sigma_m * ppm
+
+    if jaw_angle_rad is not None:
+        # the preferred jaw angle first; the others only when it collides everywhere
+        first = _best_over(
+            [float(jaw_angle_rad) % math.pi], signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
+            gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg,
+        )
+        if first is not None:
+            return first
+    thetas = [math.pi * j / cfg.orientations for j in range(cfg.orientations)]
+    best = _best_over(
+        thetas, signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
+        gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg,
+    )
+    if best is not None and jaw_angle_rad is not None:
+        best.fallback = True
+    return best
+
+
+def _centred(m_r: np.ndarray, ok: np.ndarray, yr: int, xr: int, fw_px: int) -> float:
+    """Grasp centre moved along the jaw axis (x) to the middle of the region between the
+    pads: a parallel gripper's symmetric jaws centre what they close on, so a centre off
+    the part's middle shifts the part in the grip by the difference (and A with it).
+
+    The region's extent on the pads' band (rows ``yr`` +- ``fw_px`` / 2) is the run of
+    columns holding region pixels that contains ``xr``; its middle (sub-pixel) is used
+    when that position is graspable too, else ``xr``.
+    """
+    h, w = m_r.shape
+    a, b = max(yr - fw_px // 2, 0), min(yr + fw_px // 2 + 1, h)
+    cols = m_r[a:b].any(axis=0)
+    if not cols[xr]:
+        return float(xr)
+    lo = xr
+    while lo > 0 and cols[lo - 1]:
+        lo -= 1
+    hi = xr
+    while hi < w - 1 and cols[hi + 1]:
+        hi += 1
+    xc = 0.5 * (lo + hi)
+    return xc if ok[yr, int(round(xc))] else float(xr)
+
+
+def _best_over(thetas, signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
+               gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg) -> GraspPeak | None:
+    """Highest smoothed-map peak over the jaw angles ``thetas`` (image radians)."""
+    import cv2
+
     flags = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
     border = cv2.BORDER_CONSTANT
-
     best: GraspPeak | None = None
-    for j in range(cfg.orientations):
-        theta = math.pi * j / cfg.orientations
+    for theta in thetas:
         ct, st = math.cos(theta), math.sin(theta)
         rot = np.array([[ct, -st], [st, ct]]) / scale
         # dst -> src: the rotated image's x axis is the jaw direction (ct, st)
@@ -189,16 +241,19 @@ def graspability(
         if val <= 0 or (best is not None and val <= best.confidence):
             continue
         yr, xr = divmod(idx, side)
-        sx, sy = M @ np.array([xr, yr, 1.0])
+        xc = _centred(m_r, ok, yr, xr, fw_px)
+        xr = int(round(xc))
+        sx, sy = M @ np.array([xc, yr, 1.0])
         col = min(max(int(round(sx)), 0), wr - 1) + c0
         row = min(max(int(round(sy)), 0), hr - 1) + r0
         tip = min(float(z_f[yr, xr]), float(z_c[yr, xr]) + ins)
         best = GraspPeak(
-            u=col + 0.5,
-            v=row + 0.5,
+            u=float(min(max(sx, 0.0), wr - 1.0)) + c0 + 0.5,
+            v=float(min(max(sy, 0.0), hr - 1.0)) + r0 + 0.5,
             jaw_angle_rad=theta,
             confidence=min(val, 1.0),
             tip_depth_m=tip,
             px=(col, row),
+            free_depth_m=float(z_f[yr, xr]),
         )
     return best

@@ -68,13 +68,21 @@ def load_frame(dataset: str | Path, scene: int, frame: int) -> dict:
 
 
 def _decode(rle: dict) -> np.ndarray:
-    """COCO compressed RLE -> (H, W) bool (pycocotools)."""
+    """COCO RLE segmentation -> (H, W) bool (pycocotools).
+
+    Compressed RLE (``counts`` a string, the contract's form) and uncompressed RLE
+    (``counts`` a list of run lengths, as written for torchvision-compatible datasets)
+    are both accepted; the latter goes through ``frPyObjects`` first.
+    """
     import warnings
 
     from pycocotools import mask as mask_utils
 
     with warnings.catch_warnings():  # pycocotools' numpy-2 copy= notice, once per mask
         warnings.simplefilter("ignore", DeprecationWarning)
+        if isinstance(rle, dict) and isinstance(rle.get("counts"), list):
+            h, w = (int(x) for x in rle["size"])
+            rle = mask_utils.frPyObjects(rle, h, w)
         return mask_utils.decode(rle).astype(bool)
 
 

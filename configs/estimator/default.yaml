@@ -12,12 +12,15 @@ gripper:                  # Robotiq 2F-85
   finger_thickness_m: 0.010
   insertion_depth_m: 0.020
   min_insertion_m: 0.004
+  tip_clearance_m: 0.002  # G's insertion_m keeps the tips this far above what lies under the fingers
 graspability:             # Domae et al. 2014
   orientations: 8         # jaw angles over [0, pi)
   sigma_m: 0.008          # Gaussian smoothing on the surface
   opening_px: 40.0        # the map is computed where the opening spans this many pixels (0 = full res)
   median_px: 3            # median filter against depth speckle (1 = off)
   min_contact_fraction: 0.1
+  across_long_axis: true  # jaws across the region's long axis (top-face PCA); the orientations only as fallback
+  min_elongation: 2.0     # in-plane variance ratio below which a region has no long axis
 depth_u8:                 # eq. 1 range for depth given as 8-bit images
   p_min_m: 0.5
   p_max_m: 1.5
@@ -25,6 +28,7 @@ mask_threshold: 0.5       # model mask probability -> mask
 min_score: 0.5            # model detections below this score are dropped
 min_region_px: 30         # smaller regions (and holes) are ignored
 plane_inlier_m: 0.003     # ring top-face inliers for the hole's plane and circle fit
+approach_inlier_m: 0.002  # top-face inliers of the RANSAC plane giving G's approach and long axis
 same_object_fraction: 0.5 # object_recog: share of a region inside one object mask
 max_tilt_deg: 60.0        # action regions seen more obliquely (normal vs view ray) are left out
 action_from_masks: false  # true: hole masks where no ring encloses a hole (a model filling it in) become action regions
