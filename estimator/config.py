@@ -42,6 +42,10 @@ class Gripper:
     min_insertion_m: float = 0.004
     # G's insertion_m keeps the tips this far above the highest surface under the fingers
     tip_clearance_m: float = 0.002
+    # the palm above the fingers: Graspability checks its footprint too (0 = no palm check)
+    finger_length_m: float = 0.040
+    palm_width_m: float = 0.12  # along the closing direction
+    palm_depth_m: float = 0.06  # across it
 
     def __post_init__(self):
         for name in ("opening_m", "finger_width_m", "finger_thickness_m", "insertion_depth_m"):
@@ -49,8 +53,9 @@ class Gripper:
                 raise ValueError(f"gripper.{name}: must be > 0")
         if not 0 < self.min_insertion_m <= self.insertion_depth_m:
             raise ValueError("gripper.min_insertion_m: must be in (0, insertion_depth_m]")
-        if self.tip_clearance_m < 0:
-            raise ValueError("gripper.tip_clearance_m: must be >= 0")
+        for name in ("tip_clearance_m", "finger_length_m", "palm_width_m", "palm_depth_m"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"gripper.{name}: must be >= 0")
 
 
 @dataclass
@@ -127,6 +132,9 @@ class EstimatorConfig:
     max_tilt_deg: float = 60.0
     # hole masks (class of a ring) become action regions where no ring encloses a hole
     action_from_masks: bool = False
+    # grasps whose approach leans more than this from the viewing ray are chosen last
+    # (Graspability checks the footprint along the view; 90 = the paper's rule alone)
+    prefer_approach_tilt_deg: float = 25.0
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -137,6 +145,8 @@ class EstimatorConfig:
             )
         if not 0 <= self.mask_threshold <= 1:
             raise ValueError("mask_threshold: must be in [0, 1]")
+        if not 0 < self.prefer_approach_tilt_deg <= 90:
+            raise ValueError("prefer_approach_tilt_deg: must be in (0, 90] (90 = off)")
         if self.approach_inlier_m <= 0:
             raise ValueError("approach_inlier_m: must be > 0")
         if self.min_region_px < 1:

@@ -183,6 +183,8 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
         "approach_world": None,
         "jaw_axis_world": None,
         "insertion_m": round(float(insertion), 6),
+        # cos of the approach to the viewing ray (popped before output; ranks candidates)
+        "_view_cos": float(approach @ pos / max(np.linalg.norm(pos), 1e-9)),
     }
     R = R_cam
     if T_world_cam is not None:
@@ -466,9 +468,17 @@ def estimate(
         cands = _estimate_function(depth, K, masks, cfg, T_world_cam, objects)
     else:
         cands = _estimate_baseline(depth, K, cfg, T_world_cam, objects)
-    cands.sort(
-        key=lambda c: (-c["grasp_confidence"], -(c["pair_score"] or 0.0), c["action_index"])
-    )
+    def rank(c):
+        v = c["G"].pop("_view_cos")
+        # Domae's footprint model holds for an approach along the view ray; one leaning more
+        # than prefer_approach_tilt_deg sweeps fingers and palm beside the checked
+        # footprint (into the neighbours such a part leans on): such grasps come last
+        steep = bool(v < np.cos(np.radians(cfg.prefer_approach_tilt_deg)))
+        return (steep, -c["grasp_confidence"], -(c["pair_score"] or 0.0), c["action_index"])
+
+    keyed = [(rank(c), c) for c in cands]
+    keyed.sort(key=lambda kc: kc[0])
+    cands = [c for _, c in keyed]
     if not cands:
         log.warning("no graspable candidate in this frame")
     return {

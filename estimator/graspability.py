@@ -150,7 +150,16 @@ def graspability(
     ft_px = _odd(gripper.finger_thickness_m * ppm)
     gap_px = _odd(open_px)
     finger_off = int(round(open_px / 2 + ft_px / 2))
-    reach = int(math.ceil(math.hypot(finger_off + ft_px / 2, fw_px / 2) / scale)) + 2
+    reach_px = math.hypot(finger_off + ft_px / 2, fw_px / 2)
+    palm = None
+    if gripper.palm_width_m > 0 and gripper.palm_depth_m > 0:
+        # the palm is finger_length nearer the camera: its footprint a little larger
+        z_med = float(np.median(zs))
+        grow = z_med / max(z_med - gripper.finger_length_m - gripper.insertion_depth_m, 0.05)
+        pw, pd = _odd(gripper.palm_width_m * ppm * grow), _odd(gripper.palm_depth_m * ppm * grow)
+        palm = (pd, pw, gripper.finger_length_m)
+        reach_px = max(reach_px, math.hypot(pw / 2, pd / 2))
+    reach = int(math.ceil(reach_px / scale)) + 2
 
     r0, r1 = max(b0 - reach, 0), min(b1 + reach, h_img)
     c0, c1 = max(b2 - reach, 0), min(b3 + reach, w_img)
@@ -168,20 +177,23 @@ def graspability(
     dst_c = np.array([(side - 1) / 2.0, (side - 1) / 2.0])
 
     ins, min_ins = gripper.insertion_depth_m, gripper.min_insertion_m
+    # the pads must overlap the region by min_insertion with tip_clearance to spare above
+    # whatever lies under the fingers (the room G's insertion_m then reports)
+    min_ins = min_ins + gripper.tip_clearance_m
     sigma_px = cfg.sigma_m * ppm
 
     if jaw_angle_rad is not None:
         # the preferred jaw angle first; the others only when it collides everywhere
         first = _best_over(
             [float(jaw_angle_rad) % math.pi], signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
-            gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg,
+            gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg, palm,
         )
         if first is not None:
             return first
     thetas = [math.pi * j / cfg.orientations for j in range(cfg.orientations)]
     best = _best_over(
         thetas, signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
-        gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg,
+        gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg, palm,
     )
     if best is not None and jaw_angle_rad is not None:
         best.fallback = True
@@ -213,8 +225,14 @@ def _centred(m_r: np.ndarray, ok: np.ndarray, yr: int, xr: int, fw_px: int) -> f
 
 
 def _best_over(thetas, signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
-               gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg) -> GraspPeak | None:
-    """Highest smoothed-map peak over the jaw angles ``thetas`` (image radians)."""
+               gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg,
+               palm=None) -> GraspPeak | None:
+    """Highest smoothed-map peak over the jaw angles ``thetas`` (image radians).
+
+    ``palm``: ``(rows, cols, finger_length_m)``: the palm's footprint (across, along the
+    jaw axis) in the rotated frame and how far above the tips its underside is; the
+    tips may go no deeper than ``finger_length_m`` below the highest surface under it.
+    """
     import cv2
 
     flags = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
@@ -229,9 +247,22 @@ def _best_over(thetas, signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
         m_r = s_r < 0
         if not m_r.any():
             continue
+        d_r = np.abs(s_r)
         ok, z_c, z_f = graspable_map(
-            np.abs(s_r), m_r, gap_px, fw_px, ft_px, finger_off, min_ins, cfg.min_contact_fraction
+            d_r, m_r, gap_px, fw_px, ft_px, finger_off, min_ins, cfg.min_contact_fraction
         )
+        # the closing pads sweep the gap: whatever else shows there above the tips would be
+        # squeezed with (or stop) the pads, so it bounds the tips like the finger footprints
+        z_o = cv2.erode(np.where(m_r, FREE_DEPTH_M, d_r).astype(np.float32),
+                        np.ones((fw_px, gap_px), np.uint8), borderType=border,
+                        borderValue=FREE_DEPTH_M)
+        ok &= z_c + min_ins <= z_o
+        z_f = np.minimum(z_f, z_o)
+        if palm is not None:  # the palm is one more collision template, finger_length higher
+            z_p = cv2.erode(d_r, np.ones(palm[:2], np.uint8), borderType=border,
+                            borderValue=FREE_DEPTH_M) + palm[2]
+            ok &= z_c + min_ins <= z_p
+            z_f = np.minimum(z_f, z_p)
         g = ok.astype(np.float32)
         if sigma_px > 0.5:
             g = cv2.GaussianBlur(g, (0, 0), sigma_px, borderType=border)

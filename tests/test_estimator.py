@@ -47,9 +47,15 @@ def test_flat_rod_A_at_big_hole_centre_and_G_across_the_bar():
     # on the bar between the rings, near its middle (visible bar: 40..90 mm from the big end)
     along = (g - ROD.big_centre) @ ROD.axis
     assert 0.05 < along < 0.08
-    # jaws across the bar: 8 orientations put the best within 11.25 deg of perpendicular
+    # jaws across the bar (its top face's long axis), not the nearest of 8 orientations
     angle_to_axis = np.degrees(np.arccos(abs(np.cos(c["G"]["jaw_angle_rad"] - ROD.yaw_rad))))
-    assert angle_to_axis > 90 - 11.3
+    assert angle_to_axis > 89.0
+    # G centred across the bar (the jaws centre what they close on)
+    across = np.array([-ROD.axis[1], ROD.axis[0], 0.0])
+    assert abs((g - ROD.big_centre) @ across) < 1.0e-3
+    # the tips go past G by the room Graspability found: down to the floor (15 mm below
+    # the top face) less the 2 mm tip clearance
+    assert abs(c["G"]["insertion_m"] - 0.013) < 1.0e-3
     # approach straight down onto the face seen from above (camera +z)
     assert c["grasp_confidence"] > 0.9 and c["grasping_index"] == 0
 
@@ -109,7 +115,9 @@ def test_object_recog_term_separates_a_ring_touching_another_bar():
     depth, inst, _, masks, objects = _scene(rods)
     cfg = load_config(None, weights={"w1": 1.0, "w2": 5.0, "w3": 1.0})
     est = estimate(depth, K, masks, cfg, objects=objects)
-    assert len(est["candidates"]) == 2
+    # rod 1's bar has rod 2's ring in its jaws' sweep wherever the jaws close across it:
+    # no candidate there; rod 2's ring pairs with rod 2's bar, not the touching one
+    assert len(est["candidates"]) == 1
     for c in est["candidates"]:
         owner, dist = _hole_owner(np.array(c["A"]["position_cam"]), rods)
         assert dist < 1.5e-3
@@ -299,6 +307,26 @@ def test_model_detections_become_masks_with_taxonomy_functions():
     assert c["part_id"] is None
     objs = model_objects(FakePredictor(), depth, 0.5, 0.95)
     assert objs == []
+
+
+def test_oracle_masks_decode_compressed_and_uncompressed_rle():
+    from pycocotools import mask as mask_utils
+
+    from estimator.sources import _decode
+
+    rng = np.random.default_rng([3, 0])
+    m = rng.random((7, 5)) > 0.6
+    m[0, 0] = False
+    rle = mask_utils.encode(np.asfortranarray(m.astype(np.uint8)))
+    assert np.array_equal(_decode(rle), m)
+    # uncompressed: run lengths in column-major order, starting with a run of zeros
+    flat = m.flatten(order="F").astype(np.int64)
+    edges = np.flatnonzero(np.diff(flat)) + 1
+    counts = np.diff(np.concatenate([[0], edges, [flat.size]])).tolist()
+    if flat[0]:
+        counts = [0] + counts
+    got = _decode({"size": [7, 5], "counts": counts})
+    assert got.shape == (7, 5) and got.dtype == bool and np.array_equal(got, m)
 
 
 def test_bolt_without_action_assist_takes_its_action_mask_directly():

@@ -13,6 +13,9 @@ gripper:                  # Robotiq 2F-85
   insertion_depth_m: 0.020
   min_insertion_m: 0.004
   tip_clearance_m: 0.002  # G's insertion_m keeps the tips this far above what lies under the fingers
+  finger_length_m: 0.040  # palm underside above the tips
+  palm_width_m: 0.12      # palm footprint along the closing direction (0 = no palm check)
+  palm_depth_m: 0.06      # palm footprint across it
 graspability:             # Domae et al. 2014
   orientations: 8         # jaw angles over [0, pi)
   sigma_m: 0.008          # Gaussian smoothing on the surface
@@ -32,3 +35,4 @@ approach_inlier_m: 0.002  # top-face inliers of the RANSAC plane giving G's appr
 same_object_fraction: 0.5 # object_recog: share of a region inside one object mask
 max_tilt_deg: 60.0        # action regions seen more obliquely (normal vs view ray) are left out
 action_from_masks: false  # true: hole masks where no ring encloses a hole (a model filling it in) become action regions
+prefer_approach_tilt_deg: 25.0  # grasps leaning more from the view ray are chosen last (Graspability checks along the view); 90 = off
