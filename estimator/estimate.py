@@ -170,7 +170,10 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
     # how deep past G the tips go: Graspability's tip depth, kept tip_clearance_m above
     # the highest surface under the fingers (depth along the view, a bound along the approach)
     gr = cfg.gripper
-    tip = min(peak.free_depth_m - gr.tip_clearance_m, peak.tip_depth_m)
+    # a leaning approach tilts the pads: their lower corners reach below the tips' centre
+    sin_t = float(np.sqrt(max(0.0, 1.0 - min(1.0, abs(float(approach[2]))) ** 2)))
+    corner = 0.5 * float(np.hypot(gr.finger_thickness_m, gr.finger_width_m)) * sin_t
+    tip = min(peak.free_depth_m - gr.tip_clearance_m - corner, peak.tip_depth_m)
     insertion = max(tip - float(pos[2]), gr.min_insertion_m)
     if jaw[0] < -1e-9 or (abs(jaw[0]) <= 1e-9 and jaw[1] < 0):
         jaw = -jaw  # the jaws are symmetric: one sign, for stable output
