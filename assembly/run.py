@@ -204,10 +204,10 @@ def _run_job_star(args):
 def dataset_jobs(cfg: TrialsConfig, dataset: str | Path) -> list[Job]:
     """Jobs over a dataset's frames: for each rod, its (scene, frame 0) in an order the seed
     shuffles, the first ``trials_per_rod`` of them."""
+    from datagen.io import load_manifest
+
     root = Path(dataset)
-    if not (root / "dataset.json").is_file():
-        raise UserError(f"{root}: not a funcbin dataset (no dataset.json); make one with "
-                        "`funcbin dataset` or leave out --dataset to let the trials settle piles")
+    load_manifest(root)
     by_rod: dict[str, list[int]] = {}
     for sj in sorted((root / "scenes").glob("*/scene.json")):
         s = json.loads(sj.read_text())

@@ -66,11 +66,21 @@ def load_frame(dataset_dir: str | Path, scene: int, frame: int) -> dict:
 
 
 def load_manifest(dataset_dir: str | Path) -> dict:
+    """``DATASET/dataset.json``, checked to be a funcbin dataset: the one manifest reader.
+
+    A missing, unreadable or foreign manifest is a UserError naming the folder or file.
+    """
     p = Path(dataset_dir) / "dataset.json"
     if not p.is_file():
-        raise UserError(f"{dataset_dir}: no dataset.json; not a finished funcbin dataset "
-                        "(run `funcbin dataset ... --resume` to finish it)")
-    return json.loads(p.read_text(encoding="utf-8"))
+        raise UserError(f"{dataset_dir}: not a funcbin dataset (no dataset.json); make one with "
+                        "`funcbin dataset`, or finish a partial one with `funcbin dataset ... --resume`")
+    try:
+        man = json.loads(p.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise UserError(f"{p}: not valid JSON ({e.msg}, line {e.lineno}); regenerate the dataset") from None
+    if not isinstance(man, dict) or man.get("format") != "funcbin-dataset/1":
+        raise UserError(f"{p}: format is not funcbin-dataset/1; regenerate the dataset with `funcbin dataset`")
+    return man
 
 
 def frames(dataset_dir: str | Path) -> list[tuple[int, int]]:

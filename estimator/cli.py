@@ -49,12 +49,12 @@ def register(sub) -> None:
 
 
 def _common(args):
+    from datagen.io import load_manifest
     from estimator.config import load_config
     from estimator.run import MaskSource
 
     dataset = Path(args.dataset)
-    if not (dataset / "dataset.json").is_file():
-        raise UserError(f"{dataset}: no dataset.json; --dataset must be a folder made by `funcbin dataset`")
+    load_manifest(dataset)
     if args.model and not Path(args.model).exists():
         raise UserError(f"{args.model}: model not found; give an exported model.pt or a checkpoint")
     if args.objects_model and not Path(args.objects_model).exists():

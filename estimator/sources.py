@@ -38,7 +38,9 @@ def _read_json(path: Path, what: str) -> dict:
 
 
 def manifest(dataset: str | Path) -> dict:
-    return _read_json(Path(dataset) / "dataset.json", "dataset manifest")
+    from datagen.io import load_manifest
+
+    return load_manifest(dataset)
 
 
 def split_of(man: dict, scene: int, dataset: str | Path) -> str:

@@ -88,9 +88,10 @@ def dataset_images(root: str | Path) -> dict[str, dict]:
 
 def sample_depths(dataset: str | Path, n: int) -> list[np.ndarray]:
     """Up to ``n`` depth images of a dataset, test split first, then val, then train."""
+    from datagen.io import load_manifest
+
     root = Path(dataset)
-    if not (root / "dataset.json").is_file():
-        raise UserError(f"{root}: not a funcbin dataset (no dataset.json)")
+    load_manifest(root)
     out: list[np.ndarray] = []
     for split in ("test", "val", "train"):
         path = root / "annotations" / f"functions_{split}.json"
