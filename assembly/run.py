@@ -92,6 +92,11 @@ def _estimator_cfg(cfg: TrialsConfig, method: str):
     from funcbin.config import from_dict, load_yaml
 
     data = load_yaml(cfg.estimator) if cfg.estimator else {}
+    # the bin is part of the cell: the robot knows its inner volume (not the parts' poses)
+    hx, hy = (0.5 * float(v) for v in cfg.pile.inner_size_m)
+    cell = {"bin_inner_box_m": [[-hx, -hy, 0.0], [hx, hy, float(cfg.pile.wall_height_m)]],
+            "pre_grasp_m": float(cfg.trial.pre_grasp_m)}
+    data = _merge(cell, data)
     for over in (cfg.estimator_overrides, METHOD_PRESETS[method]):
         data = _merge(data, over)
     return from_dict(EstimatorConfig, data, source=cfg.estimator or "trials config: estimator_overrides")

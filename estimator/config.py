@@ -135,6 +135,14 @@ class EstimatorConfig:
     # grasps whose approach leans more than this from the viewing ray are chosen last
     # (Graspability checks the footprint along the view; 90 = the paper's rule alone)
     prefer_approach_tilt_deg: float = 25.0
+    # 3D check of the open gripper's approach path (pads, palm underside, from the
+    # pre-grasp pose pre_grasp_m back): candidates with points inside matter come last
+    path_check: bool = True
+    path_margin_m: float = 0.004  # a point this far behind the observed surface is inside
+    pre_grasp_m: float = 0.06
+    # the bin's inner volume in the world frame [[x0, y0, z0], [x1, y1, z1]] (z0 the
+    # floor top, z1 the wall top): known cell geometry; null = no bin check
+    bin_inner_box_m: list | None = None
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -147,6 +155,16 @@ class EstimatorConfig:
             raise ValueError("mask_threshold: must be in [0, 1]")
         if not 0 < self.prefer_approach_tilt_deg <= 90:
             raise ValueError("prefer_approach_tilt_deg: must be in (0, 90] (90 = off)")
+        if self.path_margin_m < 0 or self.pre_grasp_m < 0:
+            raise ValueError("path_margin_m, pre_grasp_m: must be >= 0")
+        if self.bin_inner_box_m is not None:
+            b = self.bin_inner_box_m
+            if len(b) != 2 or any(len(v) != 3 for v in b) or any(
+                float(b[1][k]) <= float(b[0][k]) for k in range(3)
+            ):
+                raise ValueError(
+                    "bin_inner_box_m: [[x0, y0, z0], [x1, y1, z1]] with x1 > x0, y1 > y0, z1 > z0"
+                )
         if self.approach_inlier_m <= 0:
             raise ValueError("approach_inlier_m: must be > 0")
         if self.min_region_px < 1:

@@ -178,6 +178,11 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
     if jaw[0] < -1e-9 or (abs(jaw[0]) <= 1e-9 and jaw[1] < 0):
         jaw = -jaw  # the jaws are symmetric: one sign, for stable output
     R_cam = np.column_stack([jaw, np.cross(approach, jaw), approach])
+    hits = 0
+    if cfg.path_check:
+        pts = gripper_points(pos + insertion * approach, approach, jaw, cfg.gripper.opening_m,
+                             gr, cfg.pre_grasp_m)
+        hits = path_hits(pts, depth, K, cfg, T_world_cam)
     out = {
         "position_cam": _r(pos),
         "jaw_angle_rad": round(float(peak.jaw_angle_rad), 6),
@@ -188,6 +193,8 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
         "insertion_m": round(float(insertion), 6),
         # cos of the approach to the viewing ray (popped before output; ranks candidates)
         "_view_cos": float(approach @ pos / max(np.linalg.norm(pos), 1e-9)),
+        # gripper points on the approach path inside matter (popped; ranks candidates)
+        "_path_hits": hits,
     }
     R = R_cam
     if T_world_cam is not None:
@@ -198,6 +205,64 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
         out["jaw_axis_world"] = _r(T[:3, :3] @ jaw)
     out["angles_rad"] = _r(Rotation.from_matrix(R).as_euler("xyz"))
     return out
+
+
+def gripper_points(tip, approach, jaw, opening_m, gr, pre_grasp_m: float, steps: int = 6):
+    """Sample points (N, 3) of the open gripper along its approach, in G's frame.
+
+    ``tip``: the tips' centre at the grasp pose; ``approach`` (unit, into the part),
+    ``jaw`` (unit, closing direction). Points of both pads (lower half of their
+    length) and of the palm's underside, at ``steps`` poses from the pre-grasp pose
+    (``pre_grasp_m`` back along the approach) to the grasp pose.
+    """
+    a = np.asarray(approach, dtype=np.float64)
+    j = np.asarray(jaw, dtype=np.float64)
+    b = np.cross(a, j)
+    half = 0.5 * float(opening_m) + 0.5 * gr.finger_thickness_m
+    pads = []
+    for s in (-1.0, 1.0):
+        for dj in (-0.5, 0.5):
+            for db in np.linspace(-0.5, 0.5, 3):
+                for da in np.linspace(0.0, 0.5, 4):
+                    pads.append(s * half * j + dj * gr.finger_thickness_m * s * j
+                                + db * gr.finger_width_m * b - da * gr.finger_length_m * a)
+    palm = []
+    if gr.palm_width_m > 0 and gr.finger_length_m > 0:
+        for dj in np.linspace(-0.5, 0.5, 7):
+            for db in np.linspace(-0.5, 0.5, 3):
+                palm.append(dj * gr.palm_width_m * j + db * gr.palm_depth_m * b
+                            - gr.finger_length_m * a)
+    local = np.array(pads + palm)
+    offs = np.linspace(pre_grasp_m, 0.0, max(int(steps), 1))
+    tip = np.asarray(tip, dtype=np.float64)
+    return np.concatenate([tip + local - o * a for o in offs])
+
+
+def path_hits(points_cam, depth, K, cfg, T_world_cam=None) -> int:
+    """How many gripper points lie inside matter: behind the observed surface (deeper
+    than the depth image there by more than ``path_margin_m``), or, with
+    ``bin_inner_box_m`` and ``T_world_cam``, outside the bin's inner volume."""
+    from funcbin.depth import project
+
+    p = np.asarray(points_cam, dtype=np.float64)
+    p = p[p[:, 2] > 1e-3]
+    uv = project(p, K)
+    h, w = depth.shape
+    c, r = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+    inside = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+    d = np.zeros(len(p))
+    d[inside] = depth[r[inside], c[inside]]
+    hits = (d > 0) & (p[:, 2] > d + cfg.path_margin_m)
+    if cfg.bin_inner_box_m is not None and T_world_cam is not None:
+        T = np.asarray(T_world_cam, dtype=np.float64)
+        q = p @ T[:3, :3].T + T[:3, 3]
+        lo, hi = (np.asarray(v, dtype=np.float64) for v in cfg.bin_inner_box_m)
+        m = cfg.path_margin_m
+        below_top = q[:, 2] < hi[2]
+        out = ((q[:, 0] < lo[0] + m) | (q[:, 0] > hi[0] - m)
+               | (q[:, 1] < lo[1] + m) | (q[:, 1] > hi[1] - m)) & below_top
+        hits |= out | (q[:, 2] < lo[2] + m)
+    return int(hits.sum())
 
 
 def _action_params(point, T_world_cam):
@@ -473,11 +538,13 @@ def estimate(
         cands = _estimate_baseline(depth, K, cfg, T_world_cam, objects)
     def rank(c):
         v = c["G"].pop("_view_cos")
+        # the tilted gripper's 3D path through the observed surface or the bin: last of all
+        blocked = c["G"].pop("_path_hits") > 0
         # Domae's footprint model holds for an approach along the view ray; one leaning more
         # than prefer_approach_tilt_deg sweeps fingers and palm beside the checked
         # footprint (into the neighbours such a part leans on): such grasps come last
         steep = bool(v < np.cos(np.radians(cfg.prefer_approach_tilt_deg)))
-        return (steep, -c["grasp_confidence"], -(c["pair_score"] or 0.0), c["action_index"])
+        return (blocked, steep, -c["grasp_confidence"], -(c["pair_score"] or 0.0), c["action_index"])
 
     keyed = [(rank(c), c) for c in cands]
     keyed.sort(key=lambda kc: kc[0])

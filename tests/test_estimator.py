@@ -344,3 +344,38 @@ def test_bolt_without_action_assist_takes_its_action_mask_directly():
     c = estimate(depth, K, masks, EstimatorConfig())["candidates"][0]
     assert np.allclose(c["A"]["position_cam"], [0.03, 0.0, 0.786], atol=1e-3)  # the shank's centroid
     assert head[_pixel(c["G"]["position_cam"])]
+
+
+def test_path_hits_flags_gripper_points_inside_matter_and_outside_the_bin():
+    from estimator.config import EstimatorConfig
+    from estimator.estimate import gripper_points, path_hits
+
+    K = np.array([[580.0, 0, 320], [0, 580.0, 240], [0, 0, 1]])
+    depth = np.full((480, 640), 0.70)  # a flat floor 0.70 m from the camera
+    cfg = EstimatorConfig(pre_grasp_m=0.06)
+    a, j = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
+    # tips 1 cm above the floor, straight down: the whole path is free
+    pts = gripper_points(np.array([0.0, 0.0, 0.69]), a, j, 0.085, cfg.gripper, 0.06)
+    assert path_hits(pts, depth, K, cfg) == 0
+    # tips 1 cm into the floor: the pads' lower points at the last poses are inside
+    pts = gripper_points(np.array([0.0, 0.0, 0.71]), a, j, 0.085, cfg.gripper, 0.06)
+    assert path_hits(pts, depth, K, cfg) > 0
+    # tips 2 mm above the floor: free straight down, but tilted 60 deg about the jaw
+    # axis the pads' corners (11 mm from the centre line) dip ~9.5 mm into the floor
+    pts = gripper_points(np.array([0.0, 0.0, 0.698]), a, j, 0.085, cfg.gripper, 0.06)
+    assert path_hits(pts, depth, K, cfg) == 0
+    t = np.radians(60)
+    a_t = np.array([0.0, np.sin(t), np.cos(t)])
+    pts = gripper_points(np.array([0.0, 0.0, 0.698]), a_t, j, 0.085, cfg.gripper, 0.06)
+    assert path_hits(pts, depth, K, cfg) > 0
+    # the bin: camera looking down from 0.7 m above the floor at the world origin
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[2, 3] = 0.70
+    pts = gripper_points(np.array([0.0, 0.0, 0.65]), a, j, 0.085, cfg.gripper, 0.06)
+    near_wall = EstimatorConfig(bin_inner_box_m=[[-0.2, -0.15, 0.0], [0.03, 0.15, 0.12]])
+    wide = EstimatorConfig(bin_inner_box_m=[[-0.2, -0.15, 0.0], [0.2, 0.15, 0.12]])
+    assert path_hits(pts, depth, K, wide, T) == 0
+    assert path_hits(pts, depth, K, near_wall, T) > 0  # the palm (12 cm) overhangs x = 3 cm
+    with pytest.raises(ValueError, match="bin_inner_box_m"):
+        EstimatorConfig(bin_inner_box_m=[[0, 0, 0], [0, 1, 1]])
