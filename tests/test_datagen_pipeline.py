@@ -115,6 +115,38 @@ def test_killed_run_resumed_equals_straight_run(cfg, straight, tmp_path, monkeyp
     assert rc == 2
 
 
+def test_process_killed_mid_scene_then_resumed_equals_straight_run(cfg, straight, tmp_path):
+    """SIGKILL the real CLI while a scene folder is half-written, then --resume."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "funcbin", "dataset", "--config", str(_write_cfg(tmp_path, cfg)),
+           "--out", str(out), "--workers", "1", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    try:
+        while proc.poll() is None and time.time() < deadline:
+            if (out / "scenes").is_dir() and list((out / "scenes").glob(".tmp-*")):
+                os.kill(proc.pid, signal.SIGKILL)
+                break
+            time.sleep(0.002)
+    finally:
+        proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL, "the run finished before it could be killed mid-scene"
+    assert not (out / "dataset.json").exists()
+    # whatever the kill left, no scene folder is partial: complete ones only, or temp names
+    for d in (out / "scenes").iterdir():
+        assert d.name.startswith(".tmp-") or (d / "scene.json").is_file()
+    rc = main(["dataset", "--out", str(out), "--resume", "--no-progress", "--config", str(_write_cfg(tmp_path, cfg))])
+    assert rc == 0
+    assert not list((out / "scenes").glob(".tmp-*"))
+    assert tree_hash(out) == tree_hash(straight)
+
+
 def _write_cfg(tmp_path, cfg) -> Path:
     import yaml
 
@@ -212,6 +244,20 @@ def test_load_frame_and_coco_files_follow_the_contract(straight):
                     rid = [r["region"] for r in f["frame"]["parts"][0]["regions"]].index(ann["region"])
                     assert np.array_equal(m, (f["instance"] == k) & (f["region"] == rid + 1))
     assert n_images == manifest["counts"]["frames"] == 12
+    # the ground truth scored against itself is perfect (COCOeval reads our files as they are)
+    import contextlib
+    import io
+
+    from pycocotools.cocoeval import COCOeval
+
+    gt = COCO(str(straight / "annotations" / "functions_train.json"))
+    dets = [{**a, "score": 1.0} for a in gt.dataset["annotations"]]
+    with contextlib.redirect_stdout(io.StringIO()):
+        ev = COCOeval(gt, gt.loadRes(dets), "segm")
+        ev.evaluate()
+        ev.accumulate()
+        ev.summarize()
+    assert ev.stats[0] == pytest.approx(1.0)
     f = load_frame(straight, 1, 3)
     assert f["depth_m"].dtype == np.float32 and f["depth_m"].shape == (60, 80)
     assert f["instance"].dtype == np.uint16 and f["function"].dtype == np.uint8
