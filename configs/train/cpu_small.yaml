@@ -1,6 +1,6 @@
 # Sized for 2 CPU cores: resnet18-FPN at 320 x 240, trained from scratch (GroupNorm).
 seed: 0
-epochs: 2
+epochs: 5
 device: cpu
 amp: false
 cpu_threads: 0           # 0 = torch's default; 1 is faster when other jobs share the cores
