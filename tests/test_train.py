@@ -168,6 +168,10 @@ def test_pretrained_local_file_and_missing_weights(tmp_path):
     other = build_model(ModelConfig(**{**TINY, "pretrained": str(path)}), 3)
     assert other.roi_heads.box_predictor.cls_score.out_features == 3
     assert torch.equal(other.backbone.body.conv1.weight, src.backbone.body.conv1.weight)
+    # a bare backbone state dict (e.g. a torchvision resnet18 file) fills the trunk
+    torch.save(src.backbone.body.state_dict(), tmp_path / "trunk.pth")
+    trunk = build_model(ModelConfig(**{**TINY, "pretrained": str(tmp_path / "trunk.pth")}), 6)
+    assert torch.equal(trunk.backbone.body.layer4[1].conv2.weight, src.backbone.body.layer4[1].conv2.weight)
     with pytest.raises(UserError, match="does not exist"):
         build_model(ModelConfig(**{**TINY, "pretrained": str(tmp_path / "nope.pth")}), 6)
     with pytest.raises(UserError, match="no COCO weights"):

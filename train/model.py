@@ -158,6 +158,9 @@ def build_model(cfg: ModelConfig, num_classes: int):
         if not isinstance(state, dict):
             raise UserError(f"model.pretrained: {path} holds no state dict")
         own = model.state_dict()
+        if not any(k in own for k in state) and any(f"backbone.body.{k}" in own for k in state):
+            # a plain classification backbone (torchvision resnet state dict): its trunk
+            state = {f"backbone.body.{k}": v for k, v in state.items()}
         kept = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
         if not kept:
             raise UserError(f"model.pretrained: no tensor of {path} fits arch {cfg.arch!r}; "
