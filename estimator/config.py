@@ -46,6 +46,7 @@ class Gripper:
     finger_length_m: float = 0.040
     palm_width_m: float = 0.12  # along the closing direction
     palm_depth_m: float = 0.06  # across it
+    palm_height_m: float = 0.08  # along the approach (the 3D path check samples its top)
 
     def __post_init__(self):
         for name in ("opening_m", "finger_width_m", "finger_thickness_m", "insertion_depth_m"):
@@ -53,7 +54,8 @@ class Gripper:
                 raise ValueError(f"gripper.{name}: must be > 0")
         if not 0 < self.min_insertion_m <= self.insertion_depth_m:
             raise ValueError("gripper.min_insertion_m: must be in (0, insertion_depth_m]")
-        for name in ("tip_clearance_m", "finger_length_m", "palm_width_m", "palm_depth_m"):
+        for name in ("tip_clearance_m", "finger_length_m", "palm_width_m", "palm_depth_m",
+                     "palm_height_m"):
             if getattr(self, name) < 0:
                 raise ValueError(f"gripper.{name}: must be >= 0")
 

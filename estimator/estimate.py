@@ -212,7 +212,7 @@ def gripper_points(tip, approach, jaw, opening_m, gr, pre_grasp_m: float, steps:
 
     ``tip``: the tips' centre at the grasp pose; ``approach`` (unit, into the part),
     ``jaw`` (unit, closing direction). Points of both pads (lower half of their
-    length) and of the palm's underside, at ``steps`` poses from the pre-grasp pose
+    length) and of the palm's underside and top, at ``steps`` poses from the pre-grasp pose
     (``pre_grasp_m`` back along the approach) to the grasp pose.
     """
     a = np.asarray(approach, dtype=np.float64)
@@ -230,8 +230,9 @@ def gripper_points(tip, approach, jaw, opening_m, gr, pre_grasp_m: float, steps:
     if gr.palm_width_m > 0 and gr.finger_length_m > 0:
         for dj in np.linspace(-0.5, 0.5, 7):
             for db in np.linspace(-0.5, 0.5, 3):
-                palm.append(dj * gr.palm_width_m * j + db * gr.palm_depth_m * b
-                            - gr.finger_length_m * a)
+                for dz in sorted({0.0, gr.palm_height_m}):
+                    palm.append(dj * gr.palm_width_m * j + db * gr.palm_depth_m * b
+                                - (gr.finger_length_m + dz) * a)
     local = np.array(pads + palm)
     offs = np.linspace(pre_grasp_m, 0.0, max(int(steps), 1))
     tip = np.asarray(tip, dtype=np.float64)
