@@ -74,17 +74,9 @@ def _load_coco(path: Path):
 
 def dataset_manifest(root: str | Path) -> dict:
     """``DATASET/dataset.json``, checked to be ours; UserError naming the folder otherwise."""
-    root = Path(root)
-    manifest = root / "dataset.json"
-    if not manifest.is_file():
-        raise UserError(f"{root}: not a funcbin dataset (no dataset.json); make one with `funcbin dataset`")
-    try:
-        meta = json.loads(manifest.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise UserError(f"{manifest}: not valid JSON ({e.msg}); regenerate the dataset") from None
-    if not isinstance(meta, dict) or meta.get("format") != "funcbin-dataset/1":
-        raise UserError(f"{manifest}: format is not funcbin-dataset/1; regenerate the dataset with `funcbin dataset`")
-    return meta
+    from datagen.io import load_manifest
+
+    return load_manifest(root)
 
 
 def family_of(meta: dict, categories: list[dict], source: str) -> str:
