@@ -16,6 +16,7 @@ gripper:                  # Robotiq 2F-85
   finger_length_m: 0.040  # palm underside above the tips
   palm_width_m: 0.12      # palm footprint along the closing direction (0 = no palm check)
   palm_depth_m: 0.06      # palm footprint across it
+  palm_height_m: 0.08     # palm along the approach (the 3D path check samples its top)
 graspability:             # Domae et al. 2014
   orientations: 8         # jaw angles over [0, pi)
   sigma_m: 0.008          # Gaussian smoothing on the surface
@@ -36,3 +37,7 @@ same_object_fraction: 0.5 # object_recog: share of a region inside one object ma
 max_tilt_deg: 60.0        # action regions seen more obliquely (normal vs view ray) are left out
 action_from_masks: false  # true: hole masks where no ring encloses a hole (a model filling it in) become action regions
 prefer_approach_tilt_deg: 25.0  # grasps leaning more from the view ray are chosen last (Graspability checks along the view); 90 = off
+path_check: true        # 3D check of the open gripper's path (pre-grasp -> grasp) against the depth image and bin; blocked grasps last
+path_margin_m: 0.004    # a gripper point this far behind the observed surface is inside matter
+pre_grasp_m: 0.06       # the approach starts this far back from the grasp pose
+bin_inner_box_m: null   # the bin's inner volume, world frame [[x0, y0, z0], [x1, y1, z1]] (cell geometry); null = no bin check
