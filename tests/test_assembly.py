@@ -93,3 +93,18 @@ def test_no_candidate_is_recorded_as_no_estimate(rod):
     _, scene, _, _ = rod
     res = run_trial(scene, None, TrialConfig())
     assert (res.success, res.reason) == (False, "no_estimate")
+
+
+def test_estimator_config_gets_the_cells_bin_and_pre_grasp_not_part_poses():
+    from assembly.config import TrialsConfig
+    from assembly.run import _estimator_cfg
+
+    cfg = TrialsConfig()
+    for method in ("baseline", "fc_or"):
+        ec = _estimator_cfg(cfg, method)
+        assert ec.bin_inner_box_m == [[-0.2, -0.15, 0.0], [0.2, 0.15, 0.12]]
+        assert ec.pre_grasp_m == cfg.trial.pre_grasp_m
+    # the user's estimator_overrides win over the cell's defaults
+    cfg = TrialsConfig(estimator_overrides={"bin_inner_box_m": None, "path_check": False})
+    ec = _estimator_cfg(cfg, "fc_or")
+    assert ec.bin_inner_box_m is None and ec.path_check is False
