@@ -142,6 +142,8 @@ class EstimatorConfig:
     path_check: bool = True
     path_margin_m: float = 0.004  # a point this far behind the observed surface is inside
     pre_grasp_m: float = 0.06
+    # a blocked grasp: this many more Graspability peaks tried on the rest of its region
+    path_retries: int = 0
     # the bin's inner volume in the world frame [[x0, y0, z0], [x1, y1, z1]] (z0 the
     # floor top, z1 the wall top): known cell geometry; null = no bin check
     bin_inner_box_m: list | None = None
@@ -157,6 +159,8 @@ class EstimatorConfig:
             raise ValueError("mask_threshold: must be in [0, 1]")
         if not 0 < self.prefer_approach_tilt_deg <= 90:
             raise ValueError("prefer_approach_tilt_deg: must be in (0, 90] (90 = off)")
+        if self.path_retries < 0:
+            raise ValueError("path_retries: must be >= 0")
         if self.path_margin_m < 0 or self.pre_grasp_m < 0:
             raise ValueError("path_margin_m, pre_grasp_m: must be >= 0")
         if self.bin_inner_box_m is not None:

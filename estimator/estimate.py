@@ -266,6 +266,41 @@ def path_hits(points_cam, depth, K, cfg, T_world_cam=None) -> int:
     return int(hits.sum())
 
 
+def _clear_grasp(depth, K, mask, cfg, bbox, hint, T_world_cam):
+    """(peak, G) on ``mask``: Graspability's peak, and while the gripper's 3D path from it
+    is blocked (``path_hits``) up to ``cfg.path_retries`` more peaks with a disc of
+    ``finger_width_m`` around the blocked ones taken out of the region; the first clear
+    one, else the first. (None, None) when nothing is graspable."""
+    import cv2
+
+    ang = hint[1] if hint is not None else None
+    jaw = hint[0] if hint is not None else None
+    peak = graspability(depth, K, mask, cfg.gripper, cfg.graspability, bbox, ang)
+    if peak is None:
+        return None, None
+    G = _grasp_params(peak, mask, depth, K, cfg, T_world_cam, jaw)
+    first = (peak, G)
+    if not cfg.path_check or G["_path_hits"] == 0 or cfg.path_retries == 0:
+        return first
+    left = mask.copy()
+    for _ in range(cfg.path_retries):
+        col, row = peak.px
+        z = float(depth[row, col]) or 0.7
+        r = max(int(np.ceil(cfg.gripper.finger_width_m * K[0, 0] / z)), 2)
+        m8 = left.astype(np.uint8)
+        cv2.circle(m8, (int(col), int(row)), r, 0, -1)
+        left = m8.astype(bool)
+        if int(left.sum()) < cfg.min_region_px:
+            break
+        peak = graspability(depth, K, left, cfg.gripper, cfg.graspability, bbox, ang)
+        if peak is None:
+            break
+        G = _grasp_params(peak, mask, depth, K, cfg, T_world_cam, jaw)
+        if G["_path_hits"] == 0:
+            return peak, G
+    return first
+
+
 def _action_params(point, T_world_cam):
     out = {"position_cam": _r(point), "position_world": None}
     if T_world_cam is not None:
@@ -427,9 +462,8 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects):
         if i not in peaks:
             g = grasping[i]
             hints[i] = across_jaw(g.points, K, cfg)
-            ang = hints[i][1] if hints[i] is not None else None
-            peaks[i] = graspability(depth, K, g.mask, cfg.gripper, cfg.graspability, g.bbox, ang)
-        peak = peaks[i]
+            peaks[i] = _clear_grasp(depth, K, g.mask, cfg, g.bbox, hints[i], T_world_cam)
+        peak, G = peaks[i]
         if peak is None:
             log.info("action region %d: its grasping region %d has no graspable position", j, i)
             continue
@@ -439,9 +473,7 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects):
             part = objects[obj_g[i]].get("part_id")
         cands.append(
             {
-                "G": _grasp_params(
-                    peak, y.mask, depth, K, cfg, T_world_cam, hints[i][0] if hints[i] else None
-                ),
+                "G": dict(G),
                 "A": _action_params(x.action_point, T_world_cam),
                 "pair_score": round(float(scores[i]), 6),
                 "grasp_confidence": round(float(peak.confidence), 6),
@@ -485,14 +517,12 @@ def _estimate_baseline(depth, K, cfg, T_world_cam, objects):
         # the same gripper rule as the function method, on the whole part
         pts = crop_cloud(depth, K, box)[mask[r0:r1, c0:c1] & (depth[r0:r1, c0:c1] > 0)]
         hint = across_jaw(pts, K, cfg)
-        peak = graspability(
-            depth, K, mask, cfg.gripper, cfg.graspability, box, hint[1] if hint else None
-        )
+        peak, G = _clear_grasp(depth, K, mask, cfg, box, hint, T_world_cam)
         if peak is None:
             continue
         cands.append(
             {
-                "G": _grasp_params(peak, mask, depth, K, cfg, T_world_cam, hint[0] if hint else None),
+                "G": G,
                 "A": _action_params(hole.action_point, T_world_cam),
                 "pair_score": None,
                 "grasp_confidence": round(float(peak.confidence), 6),

@@ -40,4 +40,5 @@ prefer_approach_tilt_deg: 25.0  # grasps leaning more from the view ray are chos
 path_check: true        # 3D check of the open gripper's path (pre-grasp -> grasp) against the depth image and bin; blocked grasps last
 path_margin_m: 0.004    # a gripper point this far behind the observed surface is inside matter
 pre_grasp_m: 0.06       # the approach starts this far back from the grasp pose
+path_retries: 0         # a blocked grasp: this many more Graspability peaks on the rest of its region (measured: no gain, see docs)
 bin_inner_box_m: null   # the bin's inner volume, world frame [[x0, y0, z0], [x1, y1, z1]] (cell geometry); null = no bin check
