@@ -60,12 +60,12 @@ def assembly_categories(family: str | None, action_classes: list[str]) -> set[in
 def frame_truth(frame: dict, dataset: Path, action_classes: list[str]) -> dict:
     """Ground truth of one frame for ``score_candidate``: holes (top centres, axes, radii,
     owner part ids), the grasping category ids and the maps."""
-    sj = frame["scene_json"]
+    sj = frame["scene"]
     family, depths, assembly_region = _part_info(sj, dataset)
     keep = assembly_categories(family, action_classes)
-    removed = set(int(k) for k in frame["entry"].get("removed", []))
+    removed = set(int(k) for k in frame["frame"].get("removed", []))
     holes = []
-    for p in frame["entry"].get("parts", []):
+    for p in frame["frame"].get("parts", []):
         if int(p["id"]) in removed:
             continue
         for h in p.get("holes", []):

@@ -63,9 +63,10 @@ def frame_name(scene: int, frame: int) -> str:
 def estimate_frame(source: MaskSource, scene: int, frame: int, cfgs: list[EstimatorConfig]):
     """Load one frame and estimate it with each config. Returns (frame dict, [estimate
     or UserError message])."""
+    from datagen.io import load_frame
     from estimator.estimate import estimate
 
-    fr = sources.load_frame(source.dataset, scene, frame)
+    fr = load_frame(source.dataset, scene, frame)
     masks, objects = source.masks(fr, scene, frame, cfgs[0])
     out = []
     for cfg in cfgs:

@@ -56,19 +56,6 @@ def split_frames(dataset: str | Path, split: str) -> list[tuple[int, int]]:
     return sorted({(int(im["scene"]), int(im["frame"])) for im in coco["images"]})
 
 
-def load_frame(dataset: str | Path, scene: int, frame: int) -> dict:
-    """One frame through ``datagen.io.load_frame`` (CONTRACTS.md): ``depth_m``,
-    ``instance``, ``function``, ``region``, ``hole``, ``K``, ``T_world_cam``, plus
-    ``entry`` (the frame's entry of scene.json) and ``scene_json`` (scene.json without
-    its frames)."""
-    from datagen.io import load_frame as _load
-
-    out = dict(_load(Path(dataset), int(scene), int(frame)))
-    out["entry"] = out["frame"]
-    out["scene_json"] = out["scene"]
-    return out
-
-
 def _decode(rle: dict) -> np.ndarray:
     """COCO RLE segmentation -> (H, W) bool (pycocotools).
 
