@@ -46,7 +46,7 @@ def load_frame(dataset_dir: str | Path, scene: int, frame: int) -> dict:
     ``T_world_cam`` (4, 4) float64, ``frame`` (the frame's entry of scene.json) and
     ``scene`` (scene.json without the frames).
     """
-    from funcbin.depth import mm_to_m
+    from funcbin.depth import read_depth_png
 
     sj = load_scene(dataset_dir, scene)
     frames = sj.get("frames", [])
@@ -55,7 +55,7 @@ def load_frame(dataset_dir: str | Path, scene: int, frame: int) -> dict:
     fr = frames[int(frame)]
     base = Path(dataset_dir) / "scenes" / f"{int(scene):06d}"
     stem = f"f{int(frame):02d}"
-    out = {"depth_m": mm_to_m(_png(base / f"{stem}.depth.png"))}
+    out = {"depth_m": read_depth_png(base / f"{stem}.depth.png", "regenerate the scene")}
     for key in MAPS:
         out[key] = _png(base / f"{stem}.{key}.png")
     out["K"] = np.asarray(fr["camera"]["K"], dtype=np.float64)

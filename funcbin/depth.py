@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from funcbin.errors import UserError
+
 
 def encode_u8(depth_m: np.ndarray, p_min_m: float, p_max_m: float) -> np.ndarray:
     """Paper eq. 1 inverted: depth (H, W) metres -> (H, W) uint8, 0 = no measurement.
@@ -68,3 +70,20 @@ def project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     p = np.asarray(points_cam, dtype=np.float64)
     uv = p[:, :2] / p[:, 2:3]
     return np.stack([uv[:, 0] * K[0, 0] + K[0, 2], uv[:, 1] * K[1, 1] + K[1, 2]], axis=1)
+
+
+def read_depth_png(path, fix: str) -> np.ndarray:
+    """A one-channel uint16 millimetre depth PNG (the dataset's ``fNN.depth.png``) as
+    (H, W) float32 metres, 0 = no measurement.
+
+    A missing or unreadable file, or any other pixel type, is a UserError naming the file
+    and ending with ``fix`` (what the user should do about it)."""
+    import cv2
+
+    mm = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if mm is None:
+        raise UserError(f"{path}: missing or not a readable PNG; {fix}")
+    if mm.ndim != 2 or mm.dtype != np.uint16:
+        raise UserError(f"{path}: expected a one-channel uint16 millimetre depth PNG, got {mm.dtype} "
+                        f"with shape {mm.shape}; {fix}")
+    return mm_to_m(mm)

@@ -16,9 +16,7 @@ def read_depth(path: str | Path) -> np.ndarray:
     ``.png``: uint16 millimetres (the dataset's ``fNN.depth.png``); ``.npy``: float
     metres or integer millimetres.
     """
-    import cv2
-
-    from funcbin.depth import mm_to_m
+    from funcbin.depth import mm_to_m, read_depth_png
 
     path = Path(path)
     if not path.is_file():
@@ -35,15 +33,7 @@ def read_depth(path: str | Path) -> np.ndarray:
         if np.issubdtype(arr.dtype, np.floating):
             return np.nan_to_num(arr.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
         raise UserError(f"{path}: dtype {arr.dtype} is neither float metres nor integer millimetres")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise UserError(f"{path}: not a readable image; give a uint16 depth PNG in millimetres or an .npy")
-    if img.ndim != 2 or img.dtype != np.uint16:
-        raise UserError(
-            f"{path}: expected a single-channel uint16 depth PNG in millimetres, got "
-            f"{img.dtype} with shape {img.shape}"
-        )
-    return mm_to_m(img)
+    return read_depth_png(path, "give a uint16 depth PNG in millimetres or an .npy")
 
 
 def find_dataset_root(path: str | Path) -> Path | None:

@@ -36,6 +36,19 @@ def test_mm_round_trip():
     assert depth.m_to_mm(d).tolist() == [0, 0, 123, 1000]
 
 
+def test_read_depth_png_reads_mm_and_names_the_file_and_fix_on_bad_input(tmp_path):
+    import cv2
+
+    mm = np.array([[0, 450], [800, 65535]], dtype=np.uint16)
+    cv2.imwrite(str(tmp_path / "d.png"), mm)
+    np.testing.assert_allclose(depth.read_depth_png(tmp_path / "d.png", "fix it"), mm / 1000.0, rtol=1e-6)
+    cv2.imwrite(str(tmp_path / "rgb.png"), np.zeros((2, 2, 3), np.uint8))
+    for name, why in (("rgb.png", "one-channel uint16"), ("none.png", "missing")):
+        with pytest.raises(UserError, match=why) as e:
+            depth.read_depth_png(tmp_path / name, "regenerate it")
+        assert name in str(e.value) and str(e.value).endswith("regenerate it")
+
+
 def test_atomic_write_leaves_nothing_on_error(tmp_path):
     target = tmp_path / "out.json"
 

@@ -215,19 +215,12 @@ class DepthCocoDataset:
 
     def load(self, image_id: int) -> tuple[np.ndarray, np.ndarray, list[dict]]:
         """(depth_m (H, W) float32, masks (N, H, W) uint8, annotations) before augmentation."""
-        import cv2
+        from funcbin.depth import read_depth_png
 
         coco = self.split.coco
         info = coco.imgs[image_id]
-        path = self.split.root / info["file_name"]
-        mm = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if mm is None:
-            raise UserError(f"{path}: missing or unreadable depth image (listed in {self.split.ann_file})")
-        if mm.dtype != np.uint16 or mm.ndim != 2:
-            raise UserError(f"{path}: expected a one-channel uint16 millimetre PNG, got {mm.dtype} {mm.shape}")
-        from funcbin.depth import mm_to_m
-
-        depth_m = mm_to_m(mm)
+        depth_m = read_depth_png(self.split.root / info["file_name"],
+                                 f"it is listed in {self.split.ann_file}: regenerate the dataset")
         anns = [a for a in coco.imgToAnns.get(image_id, []) if not a.get("iscrowd", 0)]
         h, w = depth_m.shape
         if anns:
