@@ -178,6 +178,22 @@ def test_pretrained_local_file_and_missing_weights(tmp_path):
         build_model(ModelConfig(**{**TINY, "pretrained": "coco"}), 6)
 
 
+def test_head_norm_puts_group_norm_in_fpn_and_mask_head_and_checks_the_arch():
+    plain = build_model(ModelConfig(**TINY), 6)
+    normed = build_model(ModelConfig(**{**TINY, "head_norm": "gn"}), 6)
+    def gn_in(m):
+        return sum(isinstance(x, torch.nn.GroupNorm) for x in m.modules())
+    assert gn_in(plain.backbone.fpn) == gn_in(plain.roi_heads.mask_head) == 0
+    assert gn_in(normed.backbone.fpn) == 8 and gn_in(normed.roi_heads.mask_head) == 2  # 4 inner + 4 layer convs
+    normed.eval()
+    with torch.inference_mode():
+        assert set(normed([torch.rand(3, 72, 96)])[0]) >= {"boxes", "labels", "scores", "masks"}
+    with pytest.raises(ValueError, match="head_norm"):
+        ModelConfig(arch="maskrcnn_resnet50_fpn_v2", head_norm="gn")
+    with pytest.raises(ValueError, match="head_norm"):
+        ModelConfig(**{**TINY, "head_norm": "bn"})
+
+
 # ---------------------------------------------------------------- training
 
 

@@ -38,6 +38,9 @@ class ModelConfig:
     # resnet18 backbones: "gn" GroupNorm(32) (batch-size independent, learns from scratch,
     # the same under DDP), "bn" BatchNorm2d, "frozen_bn" (an identity unless pretrained)
     norm: str = "gn"
+    # resnet18 archs: "gn" adds GroupNorm(32) to the FPN and the mask head convs, as
+    # training detectors from scratch wants (torchvision's v2 heads carry their own norms)
+    head_norm: str = "none"
     # RPN anchor side per FPN level (px at the network's input size); torchvision's
     # default (32 .. 512) misses the small holes and rings of a downscaled bin image
     anchor_sizes: list[int] = field(default_factory=lambda: [32, 64, 128, 256, 512])
@@ -45,6 +48,10 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.norm not in NORMS:
             raise ValueError(f"model.norm: unknown {self.norm!r}; choose one of {', '.join(NORMS)}")
+        if self.head_norm not in ("none", "gn"):
+            raise ValueError(f"model.head_norm: unknown {self.head_norm!r}; choose none or gn")
+        if self.head_norm != "none" and self.arch.startswith("maskrcnn_resnet50"):
+            raise ValueError(f"model.head_norm: only for the resnet18 archs; {self.arch} keeps torchvision's heads")
         if self.arch not in ARCHS:
             raise ValueError(f"model.arch: unknown {self.arch!r}; choose one of {', '.join(ARCHS)}")
         if not 0 <= self.trainable_backbone_layers <= 5:
@@ -95,7 +102,6 @@ def build_model(cfg: ModelConfig, num_classes: int):
     import torch
     from torchvision.models import resnet18
     from torchvision.models.detection import (
-        MaskRCNN,
         maskrcnn_resnet50_fpn,
         maskrcnn_resnet50_fpn_v2,
     )
@@ -129,15 +135,19 @@ def build_model(cfg: ModelConfig, num_classes: int):
             "gn": lambda c: torch.nn.GroupNorm(32, c),
         }[cfg.norm]
         backbone = resnet18(weights=None, norm_layer=norm_layer)
+        head_norm = (lambda c: torch.nn.GroupNorm(32, c)) if cfg.head_norm == "gn" else None
         if cfg.arch == "resnet18_fpn_tiny":
             # CPU tests: fewer FPN channels and smaller heads
-            model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 64), num_classes, kw, 256, 64)
+            model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 64, head_norm), num_classes, kw, 256,
+                           (64, 64), head_norm)
         elif cfg.arch == "resnet18_fpn_lite":
             # CPU training: the 4 x 256-channel mask head on every positive RoI is most of a
             # resnet18_fpn step on CPU; 128-channel FPN and 2 x 128 mask convs cut it ~10x
-            model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 128), num_classes, kw, 512, 128)
+            model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 128, head_norm), num_classes, kw, 512,
+                           (128, 128), head_norm)
         else:
-            model = MaskRCNN(_fpn(backbone, cfg.trainable_backbone_layers, 256), num_classes=num_classes, **kw)
+            model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 256, head_norm), num_classes, kw, 1024,
+                           (256,) * 4, head_norm)
 
     if list(cfg.anchor_sizes) != [32, 64, 128, 256, 512]:
         from torchvision.models.detection.anchor_utils import AnchorGenerator
@@ -171,7 +181,7 @@ def build_model(cfg: ModelConfig, num_classes: int):
     return model
 
 
-def _fpn(resnet, trainable_layers: int, out_channels: int):
+def _fpn(resnet, trainable_layers: int, out_channels: int, norm_layer=None):
     """torchvision's resnet FPN extractor with a chosen FPN width."""
     from torchvision.models.detection.backbone_utils import BackboneWithFPN
     from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
@@ -186,10 +196,11 @@ def _fpn(resnet, trainable_layers: int, out_channels: int):
     return BackboneWithFPN(
         resnet, {f"layer{k}": str(k - 1) for k in (1, 2, 3, 4)},
         [c2 * 2 ** (k - 1) for k in (1, 2, 3, 4)], out_channels, extra_blocks=LastLevelMaxPool(),
+        norm_layer=norm_layer,
     )
 
 
-def _small(backbone, num_classes: int, kw: dict, box_rep: int, mask_ch: int):
+def _small(backbone, num_classes: int, kw: dict, box_rep: int, mask_layers: tuple, norm_layer=None):
     from torchvision.models.detection import MaskRCNN
     from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
     from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
@@ -200,7 +211,7 @@ def _small(backbone, num_classes: int, kw: dict, box_rep: int, mask_ch: int):
         num_classes=None,
         box_head=TwoMLPHead(c * 7 * 7, box_rep),
         box_predictor=FastRCNNPredictor(box_rep, num_classes),
-        mask_head=MaskRCNNHeads(c, (mask_ch, mask_ch), 1),
-        mask_predictor=MaskRCNNPredictor(mask_ch, mask_ch, num_classes),
+        mask_head=MaskRCNNHeads(c, mask_layers, 1, norm_layer=norm_layer),
+        mask_predictor=MaskRCNNPredictor(mask_layers[-1], mask_layers[-1], num_classes),
         **kw,
     )
