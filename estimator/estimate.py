@@ -177,6 +177,7 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
     insertion = max(tip - float(pos[2]), gr.min_insertion_m)
     if jaw[0] < -1e-9 or (abs(jaw[0]) <= 1e-9 and jaw[1] < 0):
         jaw = -jaw  # the jaws are symmetric: one sign, for stable output
+    turn = squaring_turn(approach, jaw, jaw_hint) if peak.fallback else 0.0
     R_cam = np.column_stack([jaw, np.cross(approach, jaw), approach])
     hits = 0
     if cfg.path_check:
@@ -191,6 +192,7 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
         "approach_world": None,
         "jaw_axis_world": None,
         "insertion_m": round(float(insertion), 6),
+        "turn_rad": round(float(turn), 6),
         # cos of the approach to the viewing ray (popped before output; ranks candidates)
         "_view_cos": float(approach @ pos / max(np.linalg.norm(pos), 1e-9)),
         # gripper points on the approach path inside matter (popped; ranks candidates)
@@ -205,6 +207,27 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
         out["jaw_axis_world"] = _r(T[:3, :3] @ jaw)
     out["angles_rad"] = _r(Rotation.from_matrix(R).as_euler("xyz"))
     return out
+
+
+def squaring_turn(approach, jaw, across) -> float:
+    """How far (rad, about ``approach``, right-handed) the pads of a parallel gripper turn a
+    bar they close on obliquely: they square it, so its across direction ``across`` (unit,
+    normal x long axis; None: no long axis) ends along the jaw axis ``jaw``. In
+    [-pi/2, pi/2]; 0 for jaws across the bar. All three vectors in one frame."""
+    if across is None:
+        return 0.0
+    a = np.asarray(approach, dtype=np.float64)
+    h = np.asarray(across, dtype=np.float64)
+    h = h - (h @ a) * a
+    if np.linalg.norm(h) < 1e-9:
+        return 0.0
+    h = h / np.linalg.norm(h)
+    ang = float(np.arctan2(np.cross(h, jaw) @ a, h @ np.asarray(jaw, dtype=np.float64)))
+    if ang > np.pi / 2:  # the jaws are symmetric: the nearer of +-across lines up
+        ang -= np.pi
+    elif ang < -np.pi / 2:
+        ang += np.pi
+    return ang
 
 
 def gripper_points(tip, approach, jaw, opening_m, gr, pre_grasp_m: float, steps: int = 6):
@@ -242,7 +265,8 @@ def gripper_points(tip, approach, jaw, opening_m, gr, pre_grasp_m: float, steps:
 def path_hits(points_cam, depth, K, cfg, T_world_cam=None) -> int:
     """How many gripper points lie inside matter: behind the observed surface (deeper
     than the depth image there by more than ``path_margin_m``), or, with
-    ``bin_inner_box_m`` and ``T_world_cam``, outside the bin's inner volume."""
+    ``bin_inner_box_m`` and ``T_world_cam``, outside the bin's inner volume (within
+    ``path_margin_m`` of a wall, below its top) or below the floor."""
     from funcbin.depth import project
 
     p = np.asarray(points_cam, dtype=np.float64)
@@ -262,7 +286,10 @@ def path_hits(points_cam, depth, K, cfg, T_world_cam=None) -> int:
         below_top = q[:, 2] < hi[2]
         out = ((q[:, 0] < lo[0] + m) | (q[:, 0] > hi[0] - m)
                | (q[:, 1] < lo[1] + m) | (q[:, 1] > hi[1] - m)) & below_top
-        hits |= out | (q[:, 2] < lo[2] + m)
+        # the floor is in the depth image too (with the margin above); here only what is
+        # below it counts, or the tips Graspability keeps tip_clearance_m above a floor
+        # they stand on (less than path_margin_m) would block every grasp of a flat part
+        hits |= out | (q[:, 2] < lo[2])
     return int(hits.sum())
 
 

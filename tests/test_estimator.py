@@ -377,5 +377,24 @@ def test_path_hits_flags_gripper_points_inside_matter_and_outside_the_bin():
     wide = EstimatorConfig(bin_inner_box_m=[[-0.2, -0.15, 0.0], [0.2, 0.15, 0.12]])
     assert path_hits(pts, depth, K, wide, T) == 0
     assert path_hits(pts, depth, K, near_wall, T) > 0  # the palm (12 cm) overhangs x = 3 cm
+    # tips 2 mm above the floor (Graspability's tip_clearance_m), straight down, in the bin:
+    # clear (the floor's own margin is the depth test's); 1 cm into the floor: blocked
+    pts = gripper_points(np.array([0.0, 0.0, 0.698]), a, j, 0.085, cfg.gripper, 0.06)
+    assert path_hits(pts, depth, K, wide, T) == 0
+    pts = gripper_points(np.array([0.0, 0.0, 0.71]), a, j, 0.085, cfg.gripper, 0.06)
+    assert path_hits(pts, np.zeros_like(depth), K, wide, T) > 0  # no depth there: the floor test
     with pytest.raises(ValueError, match="bin_inner_box_m"):
         EstimatorConfig(bin_inner_box_m=[[0, 0, 0], [0, 1, 1]])
+
+
+def test_squaring_turn_is_the_angle_the_pads_turn_an_oblique_bar():
+    from estimator.estimate import squaring_turn
+
+    down, across = np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])  # bar along x
+    for deg in (0.0, 15.0, -30.0, 80.0):
+        a = np.radians(deg)
+        jaw = np.array([-np.sin(a), np.cos(a), 0.0])  # across turned by +deg about +z
+        assert np.isclose(squaring_turn(down, jaw, across), a)
+        assert np.isclose(squaring_turn(down, jaw, -across), a)  # either sign of "across"
+        assert np.isclose(squaring_turn(-down, jaw, across), -a)  # about the other approach
+    assert squaring_turn(down, across, None) == 0.0  # no long axis: nothing to square
