@@ -51,6 +51,28 @@ REASONS = (
 )
 
 
+# phases at which the part's pose in the gripper is recorded (TrialResult.grip)
+GRIP_PHASES = ("close", "lift", "carry", "lower")
+
+
+def grip_motion(rel0: np.ndarray, rel: np.ndarray) -> tuple[float, float]:
+    """(translation mm, rotation deg) of part pose ``rel`` (4, 4) against ``rel0`` (4, 4), both
+    the part in the same (TCP) frame."""
+    dt_mm = 1000.0 * float(np.linalg.norm(rel[:3, 3] - rel0[:3, 3]))
+    dR = rel0[:3, :3].T @ rel[:3, :3]
+    ang = math.degrees(math.acos(float(np.clip((np.trace(dR) - 1.0) / 2.0, -1.0, 1.0))))
+    return dt_mm, ang
+
+
+def off_axis(point: np.ndarray, T_world_part: np.ndarray, hole) -> float:
+    """Distance (m) of world ``point`` (3,) from the axis of ``hole`` (part frame) on a part at
+    ``T_world_part`` (4, 4): how far A is from where the shaft must go."""
+    c = transform_points(T_world_part, hole.centre)
+    ax = unit(T_world_part[:3, :3] @ np.asarray(hole.axis, dtype=np.float64))
+    d = np.asarray(point, dtype=np.float64) - c
+    return float(np.linalg.norm(d - np.dot(d, ax) * ax))
+
+
 @dataclass
 class TrialConfig:
     """Physics and motion of a trial (metres, seconds, newtons, degrees)."""
@@ -76,7 +98,9 @@ class TrialConfig:
     slip_tol_m: float = 0.01
     tangle_rise_m: float = 0.03
     carry_height_m: float = 0.08  # A above the shaft top while carrying
-    hover_m: float = 0.02  # A above the shaft top where the slow insertion starts
+    hover_m: float = 0.04  # A above the shaft top where the slow insertion starts (A is on the
+    # ring's top face: the ring's underside, up to 2 cm lower, must clear the shaft there)
+    clear_height_m: float = 0.10  # the carry runs with the TCP this far above the bin's wall top
     carry_speed_m_s: float = 0.3
     turn_speed_rad_s: float = 1.5
     lower_speed_m_s: float = 0.05
@@ -91,6 +115,8 @@ class TrialConfig:
     def __post_init__(self):
         if not 1e-4 <= self.timestep_s <= 0.02:
             raise ValueError(f"trial.timestep_s: {self.timestep_s} out of range [1e-4, 0.02]")
+        if self.clear_height_m < 0:
+            raise ValueError(f"trial.clear_height_m: must be >= 0, got {self.clear_height_m}")
         if self.shaft_xy_m is not None and len(self.shaft_xy_m) != 2:
             raise ValueError("trial.shaft_xy_m: two numbers [x, y] or null")
         for name in ("pre_grasp_m", "lift_m", "approach_speed_m_s", "lift_speed_m_s",
@@ -121,8 +147,15 @@ class TrialResult:
     hole_offset_m: float | None = None  # hole centre from the shaft axis
     hole_tilt_deg: float | None = None
     hover_offset_m: float | None = None  # assembly hole centre from the shaft axis, before lowering
+    hover_tilt_deg: float | None = None  # assembly hole axis from vertical, before lowering
     sim_time_s: float = 0.0
     detail: str = ""  # what the trial saw, in words (which contact, how far short)
+    # how the grasped part sat in the gripper, phase by phase (see ``GRIP_PHASES``):
+    # {phase: (translation mm, rotation deg)} of the part's pose in the TCP frame against
+    # its pose there just before the pads closed (for "close": its motion during closing)
+    grip: dict = field(default_factory=dict)
+    a_est_mm: float | None = None  # A (the estimate) from the true assembly hole's axis, before the grasp
+    a_hover_mm: float | None = None  # A, carried in the TCP frame, from the true hole's axis at hover
     images: dict = field(default_factory=dict, repr=False)  # name -> (H, W, 3) uint8
 
     def row(self) -> dict:
@@ -135,8 +168,11 @@ class TrialResult:
             "grasped_part": self.grasped_part, "target_part": self.target_part,
             "target_hole": self.target_hole, "hole_depth_m": r(self.hole_depth_m),
             "hole_offset_m": r(self.hole_offset_m), "hole_tilt_deg": r(self.hole_tilt_deg, 2),
-            "hover_offset_m": r(self.hover_offset_m),
+            "hover_offset_m": r(self.hover_offset_m), "hover_tilt_deg": r(self.hover_tilt_deg, 2),
             "sim_time_s": r(self.sim_time_s, 3), "detail": self.detail,
+            **{f"grip_{ph}_{u}": (None if ph not in self.grip else r(self.grip[ph][i], 2))
+               for ph in GRIP_PHASES for i, u in enumerate(("mm", "deg"))},
+            "a_est_mm": r(self.a_est_mm, 2), "a_hover_mm": r(self.a_hover_mm, 2),
         }
 
 
@@ -386,6 +422,8 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
         return res
 
     # --- close ---------------------------------------------------------------------
+    T_g_open = g.pose()
+    before = {k: np.linalg.inv(T_g_open) @ t.part_pose(k) for k in t.bodies}  # parts in the TCP frame
     g.close()
     n_close = int(round(cfg.close_time_s / dt))
     for i in range(n_close):
@@ -404,7 +442,19 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     res.grasped_part = pid
     T_g0 = g.pose()
     rel0 = np.linalg.inv(T_g0) @ t.part_pose(pid)
-    A_grip = transform_points(np.linalg.inv(T_g0), A_world)
+    # the robot carries A where it expects it once the pads have closed: a bar gripped
+    # obliquely is squared between them, turned by the estimate's turn_rad about the approach
+    turn = float(G.get("turn_rad") or 0.0)
+    axis = unit(G.get("approach_world", approach))  # the estimate's own sign: turn_rad is about it
+    A_held = g_pos + Rotation.from_rotvec(axis * turn).apply(A_world - g_pos)
+    A_grip = transform_points(np.linalg.inv(T_g0), A_held)
+    name, hole = assembly_hole(t.scene.part)
+    res.a_est_mm = 1000.0 * off_axis(A_world, T_g_open @ before[pid], hole)
+
+    def record(phase: str) -> None:
+        res.grip[phase] = grip_motion(before[pid], np.linalg.inv(g.pose()) @ t.part_pose(pid))
+
+    record("close")
     z0 = {k: t.part_pose(k)[2, 3] for k in t.bodies if k != pid}
 
     def slipped() -> bool:
@@ -423,6 +473,7 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     T_lift[2, 3] += cfg.lift_m
     t.move(T_lift, cfg.lift_speed_m_s, on_carry)
     t.step(int(round(cfg.hold_s / dt)))
+    record("lift")
     risen = [k for k in z0 if t.part_pose(k)[2, 3] - z0[k] > cfg.tangle_rise_m]
     if risen:
         res.reason = "tangled_lift"
@@ -450,12 +501,18 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     T_turn[2, 3] = max(T_turn[2, 3], T_lift[2, 3])
     above = top + np.array([0, 0, cfg.carry_height_m])
     T_above = tcp_for(above)
-    T_turn[2, 3] = max(T_turn[2, 3], T_above[2, 3])
-    for T_target, speed in ((T_turn, cfg.carry_speed_m_s), (T_above, cfg.carry_speed_m_s)):
-        why = t.move(T_target, speed, on_carry)
+    # a pick-and-place retreat: the TCP rises clear of the bin's walls before it moves
+    # sideways (a part held 10 cm above the floor would be dragged across a 12 cm wall)
+    wall_top = float(t.scene.bin["wall_height_m"]) if t.scene.bin else 0.0
+    T_turn[2, 3] = max(T_turn[2, 3], T_above[2, 3], wall_top + cfg.clear_height_m)
+    T_over = T_above.copy()
+    T_over[2, 3] = max(T_above[2, 3], T_turn[2, 3])
+    for T_target in (T_turn, T_over, T_above):
+        why = t.move(T_target, cfg.carry_speed_m_s, on_carry)
         if why:
             res.reason = why
             return res
+    record("carry")
     if slipped():
         res.reason = "slip_or_drop"
         return res
@@ -465,9 +522,12 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     if why:
         res.reason = why
         return res
-    name, hole = assembly_hole(t.scene.part)
     T_p = t.part_pose(pid)
-    res.hover_offset_m = float(np.linalg.norm(transform_points(T_p, hole.centre)[:2] - top[:2]))
+    c_hover = transform_points(T_p, hole.centre)
+    res.hover_offset_m = float(np.linalg.norm(c_hover[:2] - top[:2]))
+    res.a_hover_mm = 1000.0 * off_axis(transform_points(g.pose(), A_grip), T_p, hole)
+    res.hover_tilt_deg = math.degrees(angle_between(T_p[:3, :3] @ np.asarray(hole.axis, dtype=np.float64),
+                                                    [0, 0, 1], undirected=True))
     T_in = tcp_for(top - np.array([0, 0, cfg.insert_depth_m + cfg.lower_extra_m]))
 
     def on_lower(p_cmd):
@@ -480,6 +540,7 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     if why == "blocked":
         g.command(g.pose())
     t.step(int(0.2 / dt))
+    record("lower")
     t.snapshot("insert", top)
 
     # --- judge -------------------------------------------------------------------------
@@ -502,7 +563,18 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
         res.reason = "wrong_hole"
     else:
         res.reason = "missed_shaft"
+    if res.reason == "missed_shaft":
+        res.detail = _grip_words(res)
     return res
+
+
+def _grip_words(res: TrialResult) -> str:
+    """One line on why a hole missed: where A was against the hole, how the part moved."""
+    moved = ", ".join(f"{ph} {mm:.1f} mm/{deg:.1f}°" for ph, (mm, deg) in res.grip.items())
+    return (f"hole {1000 * res.hover_offset_m:.1f} mm off the shaft axis at hover (A {res.a_hover_mm:.1f} mm "
+            f"off the hole's axis; estimated A {res.a_est_mm:.1f} mm), tilt {res.hover_tilt_deg:.1f}° at hover, "
+            f"{res.hole_tilt_deg:.1f}° at the end; "
+            f"part in the grip since opening: {moved}")
 
 
 _LINKS = {-1: "palm", 0: "finger", 1: "finger"}

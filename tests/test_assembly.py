@@ -108,3 +108,39 @@ def test_estimator_config_gets_the_cells_bin_and_pre_grasp_not_part_poses():
     cfg = TrialsConfig(estimator_overrides={"bin_inner_box_m": None, "path_check": False})
     ec = _estimator_cfg(cfg, "fc_or")
     assert ec.bin_inner_box_m is None and ec.path_check is False
+
+
+def test_the_trial_records_how_the_part_sat_in_the_grip(rod):
+    """Per phase, the part's pose in the gripper against before the close, and where the
+    carried A is against the true hole: a jaw turned 15 deg off across-the-bar squares the
+    bar between the pads at the close, which moves the hole off the A the robot carries."""
+    from assembly.report import CSV_FIELDS
+    from assembly.trial import GRIP_PHASES
+
+    part, scene, T, top = rod
+    x_bar, _, a_world = _bar_and_ring(part, T)
+    good = run_trial(scene, _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], a_world), TrialConfig())
+    assert good.success and set(good.grip) == set(GRIP_PHASES)
+    assert all(deg < 3.0 for _, deg in good.grip.values())
+    assert good.a_est_mm < 1.0 and good.a_hover_mm < 2.5  # A given at the true hole centre
+    a = np.radians(15.0)
+    bad = run_trial(scene, _estimate([x_bar, 0.0], top, [np.sin(a), np.cos(a), 0.0], a_world), TrialConfig())
+    assert bad.reason == "missed_shaft"
+    assert 10.0 < bad.grip["close"][1] < 20.0  # turned in the close, not later
+    assert bad.a_est_mm < 1.0 and bad.a_hover_mm > 5.0
+    assert "close" in bad.detail and "off the shaft axis" in bad.detail
+    row = bad.row()
+    assert {f"grip_{p}_deg" for p in GRIP_PHASES} <= set(row) <= set(CSV_FIELDS) | {"success", "reason"}
+
+
+def test_an_oblique_grip_with_its_squaring_turn_still_goes_over_the_shaft(rod):
+    """The pads square a bar they close on 30 deg off across: the robot that carries A
+    turned by the estimate's turn_rad about the approach puts the hole on the shaft."""
+    part, scene, T, top = rod
+    x_bar, _, a_world = _bar_and_ring(part, T)
+    a = np.radians(30.0)
+    est = _estimate([x_bar, 0.0], top, [np.sin(a), np.cos(a), 0.0], a_world)
+    est["G"]["turn_rad"] = a  # across (+y) onto the jaw: +30 deg about the approach (-z)
+    res = run_trial(scene, est, TrialConfig())
+    assert res.success, res
+    assert 25.0 < res.grip["close"][1] < 35.0 and res.a_hover_mm < 2.5
