@@ -103,6 +103,7 @@ class TrialConfig:
     clear_height_m: float = 0.10  # the carry runs with the TCP this far above the bin's wall top
     carry_speed_m_s: float = 0.3
     turn_speed_rad_s: float = 1.5
+    max_accel_m_s2: float = 1.2  # the TCP's acceleration bound (URScript movel's default a = 1.2)
     lower_speed_m_s: float = 0.05
     shaft_height_m: float = 0.06
     shaft_xy_m: list[float] | None = None  # default: beside the bin on +x
@@ -121,7 +122,7 @@ class TrialConfig:
             raise ValueError("trial.shaft_xy_m: two numbers [x, y] or null")
         for name in ("pre_grasp_m", "lift_m", "approach_speed_m_s", "lift_speed_m_s",
                      "carry_speed_m_s", "lower_speed_m_s", "hover_m", "shaft_height_m", "insert_depth_m",
-                     "part_density_kg_m3", "turn_speed_rad_s"):
+                     "part_density_kg_m3", "turn_speed_rad_s", "max_accel_m_s2"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"trial.{name}: must be > 0, got {getattr(self, name)}")
 
@@ -269,8 +270,14 @@ class _Trial:
         rots = Rotation.from_matrix(np.stack([T0[:3, :3], T_target[:3, :3]]))
         ang = float((rots[0].inv() * rots[1]).magnitude())
         dt = self.cfg.timestep_s
-        n = max(1, math.ceil(max(dist / speed_m_s, ang / self.cfg.turn_speed_rad_s) / dt))
-        s = np.arange(1, n + 1) / n
+        # a minimum-jerk profile (an arm accelerates and brakes; a step from 0.3 m/s to rest in
+        # one 4 ms step swings a bar held by friction about the jaw axis): peak speed
+        # 1.875x the mean, peak acceleration 5.77 dist / T^2 <= max_accel_m_s2
+        T = max(1.875 * dist / speed_m_s, 1.875 * ang / self.cfg.turn_speed_rad_s,
+                math.sqrt(5.77 * dist / self.cfg.max_accel_m_s2))
+        n = max(1, math.ceil(T / dt))
+        tau = np.arange(1, n + 1) / n
+        s = tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2)
         quats = Slerp([0.0, 1.0], rots)(s).as_quat()
         poss = (1 - s)[:, None] * T0[:3, 3] + s[:, None] * T_target[:3, 3]
         cur = [poss[0]]
@@ -489,6 +496,13 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
 
     # --- carry A over the shaft, gripper turned straight down ----------------------------
     R_down = downward_frame(T_g0[:3, :3])
+    # the heading about the vertical: the part's body (from A towards the TCP) pointing away
+    # from the bin, so a long rod held by its bar does not lie back over the bin wall
+    d = -(R_down @ A_grip)[:2]
+    away = t.shaft_xy if np.linalg.norm(t.shaft_xy) > 1e-6 else np.array([1.0, 0.0])  # bin at the origin
+    if np.linalg.norm(d) > 1e-3:
+        psi = math.atan2(away[1], away[0]) - math.atan2(d[1], d[0])
+        R_down = Rotation.from_euler("z", psi).as_matrix() @ R_down
     top = np.array([t.shaft_xy[0], t.shaft_xy[1], cfg.shaft_height_m])
 
     def tcp_for(a_target: np.ndarray) -> np.ndarray:
