@@ -449,11 +449,13 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     res.grasped_part = pid
     T_g0 = g.pose()
     rel0 = np.linalg.inv(T_g0) @ t.part_pose(pid)
-    # the robot carries A where it expects it once the pads have closed: a bar gripped
-    # obliquely is squared between them, turned by the estimate's turn_rad about the approach
+    # the robot carries A where it expects it once the pads have closed: they centre what
+    # they close on (the estimate's shift_m along the jaw) and square a bar gripped
+    # obliquely (turn_rad about the approach)
     turn = float(G.get("turn_rad") or 0.0)
     axis = unit(G.get("approach_world", approach))  # the estimate's own sign: turn_rad is about it
-    A_held = g_pos + Rotation.from_rotvec(axis * turn).apply(A_world - g_pos)
+    A_held = A_world + float(G.get("shift_m") or 0.0) * R[:, 0]
+    A_held = g_pos + Rotation.from_rotvec(axis * turn).apply(A_held - g_pos)
     A_grip = transform_points(np.linalg.inv(T_g0), A_held)
     name, hole = assembly_hole(t.scene.part)
     res.a_est_mm = 1000.0 * off_axis(A_world, T_g_open @ before[pid], hole)

@@ -157,14 +157,18 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
     on_top = geometry.intersect_plane(geometry.pixel_rays([peak.u], [peak.v], K), c_top, n)[0]
     if np.isfinite(on_top).all() and np.linalg.norm(on_top - pos) < 0.02:
         pos = on_top
+    # the peak's image jaw direction on the top face (the sign of the peak's shift_m)
+    d = np.array([np.cos(peak.jaw_angle_rad), np.sin(peak.jaw_angle_rad)])
+    uv = np.array([col + 0.5, row + 0.5])
+    ends = np.vstack([uv - 5 * d, uv + 5 * d])
+    p2 = geometry.intersect_plane(geometry.pixel_rays(ends[:, 0], ends[:, 1], K), pos, n)
+    img_jaw = p2[1] - p2[0]
+    img_jaw -= (img_jaw @ n) * n
+    img_jaw /= max(np.linalg.norm(img_jaw), 1e-12)
     if jaw_hint is not None and not peak.fallback:
         jaw = np.asarray(jaw_hint, dtype=np.float64).copy()
     else:
-        d = np.array([np.cos(peak.jaw_angle_rad), np.sin(peak.jaw_angle_rad)])
-        uv = np.array([col + 0.5, row + 0.5])
-        ends = np.vstack([uv - 5 * d, uv + 5 * d])
-        p2 = geometry.intersect_plane(geometry.pixel_rays(ends[:, 0], ends[:, 1], K), pos, n)
-        jaw = p2[1] - p2[0]
+        jaw = img_jaw.copy()
     jaw -= (jaw @ n) * n
     jaw /= np.linalg.norm(jaw)
     # how deep past G the tips go: Graspability's tip depth, kept tip_clearance_m above
@@ -178,6 +182,7 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
     if jaw[0] < -1e-9 or (abs(jaw[0]) <= 1e-9 and jaw[1] < 0):
         jaw = -jaw  # the jaws are symmetric: one sign, for stable output
     turn = squaring_turn(approach, jaw, jaw_hint) if peak.fallback else 0.0
+    shift = float(peak.shift_m) * float(img_jaw @ jaw)  # along the output jaw axis
     R_cam = np.column_stack([jaw, np.cross(approach, jaw), approach])
     hits = 0
     if cfg.path_check:
@@ -193,6 +198,7 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
         "jaw_axis_world": None,
         "insertion_m": round(float(insertion), 6),
         "turn_rad": round(float(turn), 6),
+        "shift_m": round(shift, 6),
         # cos of the approach to the viewing ray (popped before output; ranks candidates)
         "_view_cos": float(approach @ pos / max(np.linalg.norm(pos), 1e-9)),
         # gripper points on the approach path inside matter (popped; ranks candidates)

@@ -61,6 +61,9 @@ class GraspPeak:
     px: tuple[int, int]
     free_depth_m: float = FREE_DEPTH_M
     fallback: bool = False
+    # how far (m, along the image jaw direction) the closing pads move the region: from the
+    # middle of its extent between the pads to the grasp centre (0 when G is that middle)
+    shift_m: float = 0.0
 
 
 def _odd(x: float) -> int:
@@ -186,34 +189,34 @@ def graspability(
         # the preferred jaw angle first; the others only when it collides everywhere
         first = _best_over(
             [float(jaw_angle_rad) % math.pi], signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
-            gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg, palm,
+            gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg, palm, ppm,
         )
         if first is not None:
             return first
     thetas = [math.pi * j / cfg.orientations for j in range(cfg.orientations)]
     best = _best_over(
         thetas, signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
-        gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg, palm,
+        gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg, palm, ppm,
     )
     if best is not None and jaw_angle_rad is not None:
         best.fallback = True
     return best
 
 
-def _centred(m_r: np.ndarray, ok: np.ndarray, yr: int, xr: int, fw_px: int) -> float:
+def _centred(m_r: np.ndarray, ok: np.ndarray, yr: int, xr: int, fw_px: int) -> tuple[float, float]:
     """Grasp centre moved along the jaw axis (x) to the middle of the region between the
     pads: a parallel gripper's symmetric jaws centre what they close on, so a centre off
     the part's middle shifts the part in the grip by the difference (and A with it).
 
     The region's extent on the pads' band (rows ``yr`` +- ``fw_px`` / 2) is the run of
     columns holding region pixels that contains ``xr``; its middle (sub-pixel) is used
-    when that position is graspable too, else ``xr``.
+    when that position is graspable too, else ``xr``. Returns (centre used, middle).
     """
     h, w = m_r.shape
     a, b = max(yr - fw_px // 2, 0), min(yr + fw_px // 2 + 1, h)
     cols = m_r[a:b].any(axis=0)
     if not cols[xr]:
-        return float(xr)
+        return float(xr), float(xr)
     lo = xr
     while lo > 0 and cols[lo - 1]:
         lo -= 1
@@ -221,17 +224,18 @@ def _centred(m_r: np.ndarray, ok: np.ndarray, yr: int, xr: int, fw_px: int) -> f
     while hi < w - 1 and cols[hi + 1]:
         hi += 1
     xc = 0.5 * (lo + hi)
-    return xc if ok[yr, int(round(xc))] else float(xr)
+    return (xc if ok[yr, int(round(xc))] else float(xr)), xc
 
 
 def _best_over(thetas, signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
                gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg,
-               palm=None) -> GraspPeak | None:
+               palm=None, ppm: float = 1.0) -> GraspPeak | None:
     """Highest smoothed-map peak over the jaw angles ``thetas`` (image radians).
 
     ``palm``: ``(rows, cols, finger_length_m)``: the palm's footprint (across, along the
     jaw axis) in the rotated frame and how far above the tips its underside is; the
     tips may go no deeper than ``finger_length_m`` below the highest surface under it.
+    ``ppm``: pixels per metre of the rotated frame (for the peak's ``shift_m``).
     """
     import cv2
 
@@ -272,7 +276,7 @@ def _best_over(thetas, signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
         if val <= 0 or (best is not None and val <= best.confidence):
             continue
         yr, xr = divmod(idx, side)
-        xc = _centred(m_r, ok, yr, xr, fw_px)
+        xc, x_mid = _centred(m_r, ok, yr, xr, fw_px)
         xr = int(round(xc))
         sx, sy = M @ np.array([xc, yr, 1.0])
         col = min(max(int(round(sx)), 0), wr - 1) + c0
@@ -286,5 +290,6 @@ def _best_over(thetas, signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
             tip_depth_m=tip,
             px=(col, row),
             free_depth_m=float(z_f[yr, xr]),
+            shift_m=(xc - x_mid) / ppm,
         )
     return best

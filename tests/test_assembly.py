@@ -144,3 +144,17 @@ def test_an_oblique_grip_with_its_squaring_turn_still_goes_over_the_shaft(rod):
     res = run_trial(scene, est, TrialConfig())
     assert res.success, res
     assert 25.0 < res.grip["close"][1] < 35.0 and res.a_hover_mm < 2.5
+
+
+def test_a_grip_off_the_bars_middle_with_its_shift_still_goes_over_the_shaft(rod):
+    """The pads centre the bar they close on: G 8 mm off the bar's middle line moves the rod
+    8 mm along the jaw; the robot that carries A shifted by the estimate's shift_m inserts."""
+    part, scene, T, top = rod
+    x_bar, _, a_world = _bar_and_ring(part, T)
+    est = _estimate([x_bar, 0.008], top, [0.0, 1.0, 0.0], a_world)
+    res = run_trial(scene, est, TrialConfig())
+    assert res.reason == "missed_shaft" and res.a_hover_mm > 5.0
+    est["G"]["shift_m"] = 0.008  # the rod moves +8 mm along the jaw (+y) onto the TCP
+    res = run_trial(scene, est, TrialConfig())
+    assert res.success, res
+    assert 6.0 < res.grip["close"][0] < 10.0 and res.a_hover_mm < 2.5

@@ -398,3 +398,14 @@ def test_squaring_turn_is_the_angle_the_pads_turn_an_oblique_bar():
         assert np.isclose(squaring_turn(down, jaw, -across), a)  # either sign of "across"
         assert np.isclose(squaring_turn(-down, jaw, across), -a)  # about the other approach
     assert squaring_turn(down, across, None) == 0.0  # no long axis: nothing to square
+
+
+def test_grasp_off_the_middle_reports_how_far_the_pads_move_the_part():
+    from estimator.graspability import _centred
+
+    m = np.zeros((9, 40), bool)
+    m[:, 10:21] = True  # the region spans columns 10..20 between the pads: middle 15
+    ok = m.copy()
+    assert _centred(m, ok, 4, 12, 3) == (15.0, 15.0)  # graspable there: G moves to it
+    ok[:, 14:17] = False  # the middle collides: G stays, the pads will shift the part by 15 - 12
+    assert _centred(m, ok, 4, 12, 3) == (12.0, 15.0)
