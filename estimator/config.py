@@ -137,6 +137,9 @@ class EstimatorConfig:
     # grasps whose approach leans more than this from the viewing ray are chosen last
     # (Graspability checks the footprint along the view; 90 = the paper's rule alone)
     prefer_approach_tilt_deg: float = 25.0
+    # grasps whose pads must turn the bar more than this to square it (an oblique fallback
+    # jaw: G.turn_rad) are chosen after the others: they close on its edges; 90 = off
+    prefer_max_turn_deg: float = 25.0
     # 3D check of the open gripper's approach path (pads, palm underside, from the
     # pre-grasp pose pre_grasp_m back): candidates with points inside matter come last
     path_check: bool = True
@@ -159,6 +162,8 @@ class EstimatorConfig:
             raise ValueError("mask_threshold: must be in [0, 1]")
         if not 0 < self.prefer_approach_tilt_deg <= 90:
             raise ValueError("prefer_approach_tilt_deg: must be in (0, 90] (90 = off)")
+        if not 0 < self.prefer_max_turn_deg <= 90:
+            raise ValueError("prefer_max_turn_deg: must be in (0, 90] (90 = off)")
         if self.path_retries < 0:
             raise ValueError("path_retries: must be >= 0")
         if self.path_margin_m < 0 or self.pre_grasp_m < 0:

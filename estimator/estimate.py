@@ -567,6 +567,24 @@ def _estimate_baseline(depth, K, cfg, T_world_cam, objects):
     return cands
 
 
+def rank_key(c: dict, cfg: EstimatorConfig) -> tuple:
+    """Sort key of a candidate (smaller first); pops its private ``_view_cos`` and
+    ``_path_hits`` from ``c["G"]``: clear paths, then squaring turns within
+    ``prefer_max_turn_deg``, then approaches within ``prefer_approach_tilt_deg`` of the
+    view, then grasp confidence, pair score, action index."""
+    v = c["G"].pop("_view_cos")
+    # the tilted gripper's 3D path through the observed surface or the bin: last of all
+    blocked = c["G"].pop("_path_hits") > 0
+    # Domae's footprint model holds for an approach along the view ray; one leaning more
+    # than prefer_approach_tilt_deg sweeps fingers and palm beside the checked
+    # footprint (into the neighbours such a part leans on): such grasps come last
+    steep = bool(v < np.cos(np.radians(cfg.prefer_approach_tilt_deg)))
+    # pads closing on a bar far off across it hold it by its edges: it turns, flips or slips
+    oblique = bool(abs(c["G"].get("turn_rad", 0.0)) > np.radians(cfg.prefer_max_turn_deg))
+    return (blocked, oblique, steep, -c["grasp_confidence"], -(c["pair_score"] or 0.0),
+            c["action_index"])
+
+
 def estimate(
     depth_m,
     K,
@@ -600,17 +618,7 @@ def estimate(
         cands = _estimate_function(depth, K, masks, cfg, T_world_cam, objects)
     else:
         cands = _estimate_baseline(depth, K, cfg, T_world_cam, objects)
-    def rank(c):
-        v = c["G"].pop("_view_cos")
-        # the tilted gripper's 3D path through the observed surface or the bin: last of all
-        blocked = c["G"].pop("_path_hits") > 0
-        # Domae's footprint model holds for an approach along the view ray; one leaning more
-        # than prefer_approach_tilt_deg sweeps fingers and palm beside the checked
-        # footprint (into the neighbours such a part leans on): such grasps come last
-        steep = bool(v < np.cos(np.radians(cfg.prefer_approach_tilt_deg)))
-        return (blocked, steep, -c["grasp_confidence"], -(c["pair_score"] or 0.0), c["action_index"])
-
-    keyed = [(rank(c), c) for c in cands]
+    keyed = [(rank_key(c, cfg), c) for c in cands]
     keyed.sort(key=lambda kc: kc[0])
     cands = [c for _, c in keyed]
     if not cands:

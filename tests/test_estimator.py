@@ -409,3 +409,21 @@ def test_grasp_off_the_middle_reports_how_far_the_pads_move_the_part():
     assert _centred(m, ok, 4, 12, 3) == (15.0, 15.0)  # graspable there: G moves to it
     ok[:, 14:17] = False  # the middle collides: G stays, the pads will shift the part by 15 - 12
     assert _centred(m, ok, 4, 12, 3) == (12.0, 15.0)
+
+
+def test_rank_puts_blocked_then_oblique_then_leaning_grasps_after_the_rest():
+    from estimator.config import EstimatorConfig
+    from estimator.estimate import rank_key
+
+    cfg = EstimatorConfig()
+
+    def cand(conf, hits=0, turn_deg=0.0, view_cos=1.0, idx=0):
+        return {"G": {"_view_cos": view_cos, "_path_hits": hits, "turn_rad": np.radians(turn_deg)},
+                "grasp_confidence": conf, "pair_score": 1.0, "action_index": idx}
+
+    cands = {"best": cand(0.9), "weak": cand(0.3, idx=1), "leaning": cand(0.95, view_cos=0.5),
+             "oblique": cand(0.99, turn_deg=40.0), "turn ok": cand(0.5, turn_deg=20.0, idx=2),
+             "blocked": cand(1.0, hits=3)}
+    order = sorted(cands, key=lambda k: rank_key(cands[k], cfg))
+    assert order == ["best", "turn ok", "weak", "leaning", "oblique", "blocked"]
+    assert "_view_cos" not in cands["best"]["G"] and "_path_hits" not in cands["best"]["G"]

@@ -37,6 +37,7 @@ same_object_fraction: 0.5 # object_recog: share of a region inside one object ma
 max_tilt_deg: 60.0        # action regions seen more obliquely (normal vs view ray) are left out
 action_from_masks: false  # true: hole masks where no ring encloses a hole (a model filling it in) become action regions
 prefer_approach_tilt_deg: 25.0  # grasps leaning more from the view ray are chosen last (Graspability checks along the view); 90 = off
+prefer_max_turn_deg: 25.0  # grasps whose pads must turn the bar more than this to square it (oblique fallback jaw) are chosen after the others; 90 = off
 path_check: true        # 3D check of the open gripper's path (pre-grasp -> grasp) against the depth image and bin; blocked grasps last
 path_margin_m: 0.004    # a gripper point this far behind the observed surface is inside matter
 pre_grasp_m: 0.06       # the approach starts this far back from the grasp pose
