@@ -144,6 +144,51 @@ def test_augment_moves_depth_and_masks_together():
     assert 0.4 < (d == 0).mean() < 0.6 and 0.003 < np.abs(d - depth)[d > 0].mean() < 0.02
 
 
+def test_crop_takes_a_window_at_full_resolution_and_drops_slivers():
+    depth = np.random.default_rng(1).uniform(0.6, 0.9, (48, 64)).astype(np.float32)
+    masks = np.zeros((3, 48, 64), np.uint8)
+    masks[0] = depth > 0.75
+    masks[1, :, 0] = 1  # a thin strip along the left edge
+    masks[2, :, 20:40] = 1  # a band through the middle: in every window
+    aug = AugConfig(hflip=0, vflip=0, rot90=0, crop=[32, 40])
+    seen_strip = []
+    for seed in range(16):
+        d, m = augment(depth, masks, aug, np.random.default_rng(seed))
+        assert d.shape == (32, 40) == m.shape[1:] and len(m) == 3  # masks stay aligned with labels
+        # the window is a piece of the frame, depth and masks cut alike, not resampled
+        ys, xs = [(i, j) for i in range(17) for j in range(25) if np.array_equal(depth[i:i + 32, j:j + 40], d)][0]
+        assert np.array_equal(m[0], masks[0, ys:ys + 32, xs:xs + 40])
+        assert m[1].sum() in (0, 32) and m[2].any()
+        seen_strip.append(bool(m[1].any()))
+    assert any(seen_strip) and not all(seen_strip)  # windows move
+    # a part cut to fewer than CROP_MIN_PX pixels is emptied, not kept as a target
+    from train.data import CROP_MIN_PX
+
+    masks[1] = 0
+    masks[1, 20:26, 0:6] = 1  # 36 px at the left edge: windows starting at x 1..5 cut it
+    emptied = 0
+    for seed in range(64):
+        d, m = augment(depth, masks, aug, np.random.default_rng(seed))
+        xs = [j for i in range(17) for j in range(25) if np.array_equal(depth[i:i + 32, j:j + 40], d)][0]
+        inside = int(masks[1, :, xs:xs + 40].sum())  # rows 20..25 lie in every window
+        assert m[1].sum() == (inside if inside >= CROP_MIN_PX else 0)
+        emptied += 0 < inside < CROP_MIN_PX
+    assert emptied > 0
+
+
+def test_crop_needs_native_scale_training_and_the_model_keeps_crop_size():
+    with pytest.raises(ValueError, match="resize_train"):
+        TrainConfig(data=DataConfig(aug=AugConfig(crop=[64, 64])))
+    model = build_model(ModelConfig(**{**TINY, "min_size": 96, "max_size": 128, "resize_train": False}), 6)
+    model.train()
+    images, _ = model.transform([torch.rand(3, 40, 56)], [{"boxes": torch.tensor([[1.0, 1, 9, 9]]),
+                                                           "labels": torch.tensor([1])}])
+    assert tuple(images.image_sizes[0]) == (40, 56)  # not scaled up to min_size in training
+    model.eval()
+    images, _ = model.transform([torch.rand(3, 40, 56)])
+    assert tuple(images.image_sizes[0]) == (91, 128)  # evaluation resizes as configured
+
+
 def test_augmentation_is_seeded_by_epoch(syn):
     split = open_split(syn, "functions", "train")
     aug = AugConfig(depth_noise_m=0.002, dropout=0.05, scale_jitter=0.1)

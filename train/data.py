@@ -36,8 +36,13 @@ class AugConfig:
     depth_noise_m: float = 0.0  # std of Gaussian noise added to valid depths, metres
     dropout: float = 0.0  # fraction of valid pixels set to "no measurement"
     scale_jitter: float = 0.0  # image scaled by a factor in [1 - j, 1 + j]
+    # [height, width] px: train on a random window of the frame at its own resolution
+    # (with model.resize_train: false); parts cut to under CROP_MIN_PX pixels are dropped
+    crop: list[int] | None = None
 
     def __post_init__(self) -> None:
+        if self.crop is not None and (len(self.crop) != 2 or any(int(c) < 32 for c in self.crop)):
+            raise ValueError("data.aug.crop: give [height, width] in pixels, each >= 32, or null")
         for k in ("hflip", "vflip", "rot90", "dropout"):
             if not 0.0 <= getattr(self, k) <= 1.0:
                 raise ValueError(f"data.aug.{k}: must be in [0, 1]")
@@ -142,8 +147,11 @@ def _boxes_from_masks(masks: np.ndarray) -> np.ndarray:
     return out
 
 
+CROP_MIN_PX = 16  # a part cut by the crop window to fewer pixels than this is no target
+
+
 def augment(depth_m: np.ndarray, masks: np.ndarray, cfg: AugConfig, rng: np.random.Generator):
-    """Flips, 90-degree rotations, scale jitter, depth noise and dropout.
+    """Crop, flips, 90-degree rotations, scale jitter, depth noise and dropout.
 
     ``depth_m`` (H, W) float32 metres with 0 = missing; ``masks`` (N, H, W) uint8. Geometric
     changes apply to both; noise and dropout to valid depths only. Every random draw is
@@ -154,6 +162,13 @@ def augment(depth_m: np.ndarray, masks: np.ndarray, cfg: AugConfig, rng: np.rand
     u = rng.random(4)
     k = int(rng.integers(1, 4))
     s = 1.0 + rng.uniform(-1.0, 1.0) * cfg.scale_jitter
+    at = rng.random(2)
+    if cfg.crop is not None:
+        (h, w), (ch, cw) = depth_m.shape, (min(int(c), d) for c, d in zip(cfg.crop, depth_m.shape, strict=True))
+        y0, x0 = int(at[0] * (h - ch + 1)), int(at[1] * (w - cw + 1))
+        depth_m, masks = depth_m[y0:y0 + ch, x0:x0 + cw], masks[:, y0:y0 + ch, x0:x0 + cw]
+        # emptied, not removed, so masks stay aligned with the caller's labels
+        masks = masks * (masks.sum(axis=(1, 2), dtype=np.int64) >= CROP_MIN_PX)[:, None, None].astype(np.uint8)
     if u[0] < cfg.hflip:
         depth_m, masks = depth_m[:, ::-1], masks[:, :, ::-1]
     if u[1] < cfg.vflip:

@@ -41,6 +41,9 @@ class ModelConfig:
     # resnet18 archs: "gn" adds GroupNorm(32) to the FPN and the mask head convs, as
     # training detectors from scratch wants (torchvision's v2 heads carry their own norms)
     head_norm: str = "none"
+    # false: training images reach the network at their own size (e.g. data.aug.crop
+    # windows at the frame's resolution); evaluation still resizes to min_size/max_size
+    resize_train: bool = True
     # RPN anchor side per FPN level (px at the network's input size); torchvision's
     # default (32 .. 512) misses the small holes and rings of a downscaled bin image
     anchor_sizes: list[int] = field(default_factory=lambda: [32, 64, 128, 256, 512])
@@ -115,6 +118,7 @@ def build_model(cfg: ModelConfig, num_classes: int):
         # depth encoded in [0, 1] in every channel: no ImageNet normalisation
         image_mean=[0.5, 0.5, 0.5],
         image_std=[0.25, 0.25, 0.25],
+        _skip_resize=not cfg.resize_train,
     )
     if cfg.arch == "maskrcnn_resnet50_fpn_v2":
         model = maskrcnn_resnet50_fpn_v2(

@@ -91,6 +91,9 @@ class TrainConfig:
             raise ValueError(f"device: unknown {self.device!r}; choose auto, cpu or cuda")
         if self.keep_checkpoints not in ("last", "all"):
             raise ValueError("keep_checkpoints: choose last or all")
+        if self.data.aug.crop is not None and self.model.resize_train:
+            raise ValueError("data.aug.crop: set model.resize_train: false too, or the crop windows are "
+                             "scaled back up to model.min_size")
 
 
 def load_config(path: str | Path) -> TrainConfig:
