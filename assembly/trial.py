@@ -11,7 +11,8 @@ happens; the trial only watches and names the first thing that went wrong:
                             ``approach_force_limit_n``, or could not reach the grasp pose
 ``missed_grasp``            no part between both pads after closing (gap closed, or no part
                             touching both pads)
-``tangled_lift``            another part rose with the lift (``tangle_rise_m``)
+``tangled_lift``            another part rose with the lift (``tangle_rise_m``), or the wrist
+                            weighed more than ``payload_ratio`` parts and put it back
 ``slip_or_drop``            the part moved in the grip beyond ``slip_tol_m`` or fell
 ``gripper_shaft_collision`` a gripper link touched the shaft
 ``wrong_hole``              A was in a hole other than the one meant for the shaft
@@ -111,6 +112,12 @@ class TrialConfig:
     insert_depth_m: float = 0.015  # hole centre below the shaft top
     lower_extra_m: float = 0.01  # the arm aims A this far below the insertion depth
     max_tilt_deg: float = 20.0
+    retreat_settle_s: float = 0.5  # after backing out of a failed grasp, the pile settles this long
+    # the wrist weighs the load during the hold (a wrist force sensor, e.g. Robotiq FT 300:
+    # 0.1 N noise): more than this many times the part's weight (known from its model) is
+    # another part hanging on it; the robot puts it back, backs out and tries again.
+    # null: no wrist check (a tangle is found only when the trial judges it)
+    payload_ratio: float | None = 1.5
     gripper: GripperConfig = field(default_factory=GripperConfig)
 
     def __post_init__(self):
@@ -157,6 +164,12 @@ class TrialResult:
     grip: dict = field(default_factory=dict)
     a_est_mm: float | None = None  # A (the estimate) from the true assembly hole's axis, before the grasp
     a_hover_mm: float | None = None  # A, carried in the TCP frame, from the true hole's axis at hover
+    # after a failure the robot itself notices with the parts still in the bin (an arm's
+    # protective stop or blocked approach; fingers closed on nothing), the gripper opens and
+    # backs out to the pre-grasp pose and the pile settles: {part id: (4, 4) T_world_part}
+    # of every part as it then lies (the caller re-images it for another attempt); else None
+    pile_after: dict | None = field(default=None, repr=False)
+    tried_g: list | None = None  # G's world position (3,) of this attempt
     images: dict = field(default_factory=dict, repr=False)  # name -> (H, W, 3) uint8
 
     def row(self) -> dict:
@@ -231,6 +244,7 @@ class _Trial:
         from datagen.physics import mass_properties
 
         mass = mass_properties(part, cfg.part_density_kg_m3)["mass_kg"]
+        self.part_mass_kg = float(mass)
         self.bodies: dict[int, int] = {}
         shape = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(scene.collision_obj),
                                         physicsClientId=cid)  # one shape, shared by every body
@@ -416,9 +430,14 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
             return "approach_collision"
         return None
 
+    res.tried_g = g_pos.tolist()
     t.pb.performCollisionDetection(physicsClientId=t.cid)
     if any(b in t.static and d < -0.002 for b, d in _penetrations(t)):
         res.reason, res.detail = "approach_collision", "pre-grasp pose inside the bin or floor"
+        # the planner refuses the pose before the arm moves: nothing in the bin changed
+        t.pb.removeBody(g.body, physicsClientId=t.cid)
+        t.grip = None
+        res.pile_after = {k: t.part_pose(k) for k in sorted(t.bodies)}
         return res
     why = t.move(T_grasp, cfg.approach_speed_m_s, on_approach)
     short = t.pose_error(T_grasp[:3, 3])
@@ -426,7 +445,7 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
         t.snapshot("grasp", T_grasp[:3, 3])
         res.reason = "approach_collision"
         res.detail = res.detail or f"stopped {1000 * short:.0f} mm short of the grasp pose"
-        return res
+        return _retreat(t, res, T_pre, gap)
 
     # --- close ---------------------------------------------------------------------
     T_g_open = g.pose()
@@ -444,7 +463,9 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
         res.reason = "missed_grasp"
         res.detail = ("the fingers closed on nothing" if g.gap() < cfg.min_gap_m
                       else "no part between both pads")
-        return res
+        # the finger position says the gripper closed on nothing; a gap held open by
+        # something other than a part between both pads is not visible to the robot
+        return _retreat(t, res, T_pre, gap) if g.gap() < cfg.min_gap_m else res
     pid = min(held, key=lambda k: np.linalg.norm(t.part_pose(k)[:3, 3] - g_pos))
     res.grasped_part = pid
     T_g0 = g.pose()
@@ -481,12 +502,21 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     T_lift = T_g0.copy()
     T_lift[2, 3] += cfg.lift_m
     t.move(T_lift, cfg.lift_speed_m_s, on_carry)
-    t.step(int(round(cfg.hold_s / dt)))
+    fz = []
+    for _ in range(int(round(cfg.hold_s / dt))):
+        t.step(1)
+        fz.append(t.pb.getConstraintState(g.constraint, physicsClientId=t.cid)[2])
     record("lift")
+    load_kg = float(np.mean(fz)) / 9.81 - (gcfg.palm_mass_kg + 2 * gcfg.finger_mass_kg)
+    heavy = cfg.payload_ratio is not None and load_kg > cfg.payload_ratio * t.part_mass_kg
     risen = [k for k in z0 if t.part_pose(k)[2, 3] - z0[k] > cfg.tangle_rise_m]
-    if risen:
+    if risen or heavy:
         res.reason = "tangled_lift"
-        res.detail = "lifted along: " + ", ".join(f"part {k}" for k in risen)
+        res.detail = (("lifted along: " + ", ".join(f"part {k}" for k in risen) + "; ") if risen else "")
+        res.detail += f"the wrist weighed {1000 * load_kg:.0f} g (the part: {1000 * t.part_mass_kg:.0f} g)"
+        if heavy:  # put it back where it was taken, open, back out
+            t.move(T_g0, cfg.lift_speed_m_s)
+            return _retreat(t, res, T_pre, gap)
         return res
     if t.shaft_touched:
         res.reason = "gripper_shaft_collision"
@@ -581,6 +611,20 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
         res.reason = "missed_shaft"
     if res.reason == "missed_shaft":
         res.detail = _grip_words(res)
+    return res
+
+
+def _retreat(t: _Trial, res: TrialResult, T_pre: np.ndarray, gap_m: float) -> TrialResult:
+    """Open to ``gap_m``, back out to ``T_pre`` (unmonitored, force-bounded as always), take
+    the gripper away and let the pile settle; ``res.pile_after`` gets every part's pose."""
+    pb, g = t.pb, t.grip
+    g.hold_fingers(g.q_for_gap(gap_m))
+    t.step(int(0.3 / t.cfg.timestep_s))
+    t.move(T_pre, t.cfg.approach_speed_m_s)
+    pb.removeBody(g.body, physicsClientId=t.cid)
+    t.grip = None
+    t.step(int(round(t.cfg.retreat_settle_s / t.cfg.timestep_s)))
+    res.pile_after = {k: t.part_pose(k) for k in sorted(t.bodies)}
     return res
 
 

@@ -78,6 +78,23 @@ def test_grasp_in_empty_air_is_a_missed_grasp(rod):
     assert res.grasped_part is None
 
 
+def test_an_empty_close_backs_out_and_hands_back_the_pile_for_another_attempt(rod):
+    part, scene, T, top = rod
+    _, _, a_world = _bar_and_ring(part, T)
+    res = run_trial(scene, _estimate([0.0, -0.09], top, [1.0, 0.0, 0.0], a_world), TrialConfig())
+    assert res.reason == "missed_grasp" and res.detail == "the fingers closed on nothing"
+    # the finger position tells the robot; it backs out and the pile is re-imaged as it lies
+    assert set(res.pile_after) == {1}
+    assert np.linalg.norm(res.pile_after[1][:3, 3] - T[:3, 3]) < 0.005
+    assert np.allclose(res.tried_g, [0.0, -0.09, top])
+    # a failure the robot cannot notice in the bin (here: the shaft) gives no pile back
+    _, x_ring, _ = _bar_and_ring(part, T)
+    band = (part.meta["width_m"] - part.region("big_end_hole").hole.diameter_m) / 2
+    res = run_trial(scene, _estimate([x_ring, 0.0], top, [1.0, 0.0, 0.0], a_world, opening=band),
+                    TrialConfig())
+    assert res.reason == "gripper_shaft_collision" and res.pile_after is None
+
+
 def test_action_point_in_the_small_hole_is_the_wrong_hole(rod):
     part, scene, T, top = rod
     x_bar, _, _ = _bar_and_ring(part, T)
@@ -158,3 +175,16 @@ def test_a_grip_off_the_bars_middle_with_its_shift_still_goes_over_the_shaft(rod
     res = run_trial(scene, est, TrialConfig())
     assert res.success, res
     assert 6.0 < res.grip["close"][0] < 10.0 and res.a_hover_mm < 2.5
+
+
+def test_the_wrist_weighs_the_lift_and_puts_back_a_load_heavier_than_the_part(rod):
+    part, scene, T, top = rod
+    x_bar, _, a_world = _bar_and_ring(part, T)
+    est = _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], a_world)
+    res = run_trial(scene, est, TrialConfig())  # the lone rod weighs as one part: no alarm
+    assert res.success and res.pile_after is None
+    # a robot that expects a quarter of the rod's weight reads it as a tangle: it lowers the
+    # rod back, opens and backs out, handing the pile back for another attempt
+    res = run_trial(scene, est, TrialConfig(payload_ratio=0.25))
+    assert res.reason == "tangled_lift" and "wrist weighed" in res.detail
+    assert np.linalg.norm(res.pile_after[1][:3, 3] - T[:3, 3]) < 0.01
