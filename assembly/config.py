@@ -79,6 +79,11 @@ class TrialsConfig:
     trial: TrialConfig = field(default_factory=TrialConfig)
     snapshots: int = 4  # trials pictured (the first of each rod, then more)
     workers: int = 2
+    # further attempts on the same pile after a failure the robot notices with the parts
+    # still in the bin (protective stop or blocked approach, fingers closed on nothing, a
+    # lift the wrist weighs as more than the part): it backs out, re-images the pile and
+    # takes the best candidate it has not tried
+    retries: int = 0
 
     def __post_init__(self):
         if self.trials_per_rod < 1:
@@ -90,6 +95,8 @@ class TrialsConfig:
             raise ValueError("rods: at least one part name (e.g. rod_A)")
         if self.workers < 1:
             raise ValueError("workers: must be >= 1")
+        if self.retries < 0:
+            raise ValueError(f"retries: must be >= 0, got {self.retries}")
 
 
 def load_trials_config(path: str | Path | None) -> TrialsConfig:

@@ -44,7 +44,8 @@ def trials(config: str | Path | None, out: str | Path, model: str | None = None,
     src = "oracle masks" if model is None else f"model {model}"
     piles = f"dataset {dataset}" if dataset else "piles settled from the seed"
     header = (f"# Trials: {len(rows)} ({cfg.trials_per_rod} per rod per method), {src}, {piles}, "
-              f"seed {cfg.seed}")
+              f"seed {cfg.seed}"
+              + (f", up to {cfg.retries} retries after a failure noticed in the bin" if cfg.retries else ""))
     text = report.markdown(rows, cfg.rods, cfg.methods, header)
     out = Path(out)
     resolved = {"config": to_dict(cfg), "source": dataclasses.asdict(source),

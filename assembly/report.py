@@ -16,7 +16,7 @@ CSV_FIELDS = ("rod", "trial", "method", "scene", "frame", "parts", "estimate_par
               "reason", "grasped_part", "target_part", "target_hole", "hole_depth_m",
               "hole_offset_m", "hole_tilt_deg", "hover_offset_m", "hover_tilt_deg", "sim_time_s",
               *(f"grip_{ph}_{u}" for ph in GRIP_PHASES for u in ("mm", "deg")),
-              "a_est_mm", "a_hover_mm", "detail", "note")
+              "a_est_mm", "a_hover_mm", "attempts", "reasons", "detail", "note")
 
 METHOD_TITLES = {
     "baseline": "Without function (object recognition + Graspability + hole detection)",
@@ -90,14 +90,18 @@ def table2(rows: list[dict], rods: list[str], methods: list[str]) -> str:
 
 
 def failures(rows: list[dict], methods: list[str]) -> str:
-    """Failure reasons per method (counts over all rods)."""
+    """Failure reasons per method (counts over all rods; a retried trial counts its last
+    attempt's reason), with the successes at the first attempt and the attempts made."""
     used = [x for x in REASONS if any(r["reason"] == x for r in rows)]
-    lines = ["| method | trials | success | " + " | ".join(x.replace("_", " ") for x in used) + " |",
-             "|---|---|---|" + "---|" * len(used)]
+    lines = ["| method | trials | success | at 1st attempt | attempts | "
+             + " | ".join(x.replace("_", " ") for x in used) + " |",
+             "|---|---|---|---|---|" + "---|" * len(used)]
     for m in methods:
         rs = [r for r in rows if r["method"] == m]
         ok = sum(int(r["success"]) for r in rs)
-        lines.append(f"| {m} | {len(rs)} | {ok} | "
+        first = sum(int(r["success"]) and int(r.get("attempts") or 1) == 1 for r in rs)
+        tries = sum(int(r.get("attempts") or 1) for r in rs)
+        lines.append(f"| {m} | {len(rs)} | {ok} | {first} | {tries} | "
                      + " | ".join(str(sum(r["reason"] == x for r in rs)) for x in used) + " |")
     return "\n".join(lines)
 

@@ -151,22 +151,22 @@ def _scene_of(cfg: TrialsConfig, job: Job, part, obj, renderer) -> tuple[dict, d
 
 def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], dict]:
     """One pile, every method. Returns (CSV rows, {"<method>/<grasp|insert>": image})."""
-    from assembly.oracle import oracle_masks
+    from assembly import piles
     from assembly.trial import TrialScene, run_trial
+    from datagen.scene import in_bin
     from estimator.estimate import estimate
 
     part, obj, renderer = _part(cfg, job.rod)
     poses, bin_spec, maps = _scene_of(cfg, job, part, obj, renderer)
-    depth, K, T_wc = maps["depth_m"], maps["K"], maps["T_world_cam"]
     scene = TrialScene(part, obj, sorted(poses.items()), bin_spec)
-    if source.masks == "oracle":
-        masks, objects = oracle_masks(maps, part)
-    else:  # one inference per pile, shared by the methods (thresholds: the first method's)
-        first = _estimator_cfg(cfg, next((m for m in cfg.methods if m != "gt"), "fc"))
-        masks = model_masks(_predictor(source.model), depth, first)
-        objects = (model_objects(_predictor(source.objects_model), depth, first)
-                   if source.objects_model else None)
+    # one inference per pile, shared by the methods (thresholds: the first method's)
+    masks, objects = _masks_of(cfg, source, maps, part)
     rows, images = [], {}
+    # a retry re-images the pile with this run's renderer: only piles in its own bin
+    retry_ok = dict(bin_spec) == cfg.pile.bin or cfg.retries == 0
+    if not retry_ok:
+        log.warning("%s trial %d: the dataset's bin is not the config's pile bin; no retries",
+                    job.rod, job.trial)
     for method in cfg.methods:
         if method == "gt":
             from assembly.groundtruth import ground_truth_candidate
@@ -177,18 +177,58 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
             images.update({f"{method}/{n}": im for n, im in res.images.items()})
             continue
         est_cfg = _estimator_cfg(cfg, method)
-        cand, why = None, ""
-        try:
-            est = estimate(depth, K, masks, est_cfg, T_wc, objects=objects,
-                           mask_source="oracle" if source.masks == "oracle" else "model")
-            cand = est["candidates"][0] if est["candidates"] else None
-        except UserError as e:
-            why = str(e)
-            log.debug("%s trial %d %s: no estimate: %s", job.rod, job.trial, method, e)
-        res = run_trial(scene, cand, cfg.trial, cid=_client(cfg), snapshots=job.snapshot)
-        rows.append(_row(job, method, poses, cand, res, why))
+        a_scene, a_maps, a_masks, a_objects = scene, maps, masks, objects
+        tried: list[np.ndarray] = []
+        reasons: list[str] = []
+        for attempt in range(1 + (cfg.retries if retry_ok else 0)):
+            if attempt:  # re-image the pile as the failed attempt left it (parts pushed out are gone)
+                a_poses = {k: T for k, T in res.pile_after.items()
+                           if in_bin(T[:3, 3], cfg.pile.inner_size_m, cfg.pile.wall_height_m, margin_m=0.01)}
+                a_scene = TrialScene(part, obj, sorted(a_poses.items()), bin_spec)
+                a_maps = piles.render(renderer, a_poses, cfg.camera)
+                a_masks, a_objects = _masks_of(cfg, source, a_maps, part)
+            c, w = None, ""
+            try:
+                est = estimate(a_maps["depth_m"], a_maps["K"], a_masks, est_cfg, a_maps["T_world_cam"],
+                               objects=a_objects,
+                               mask_source="oracle" if source.masks == "oracle" else "model")
+                c = _untried(est["candidates"], tried)
+            except UserError as e:
+                w = str(e)
+                log.debug("%s trial %d %s: no estimate: %s", job.rod, job.trial, method, e)
+            if attempt and c is None:
+                break  # nothing new to try: the last failure stands
+            cand, why = c, w
+            res = run_trial(a_scene, cand, cfg.trial, cid=_client(cfg), snapshots=job.snapshot)
+            reasons.append(res.reason or "success")
+            if res.success or res.pile_after is None or res.tried_g is None:
+                break
+            tried.append(np.asarray(res.tried_g))
+        rows.append({**_row(job, method, poses, cand, res, why), "attempts": len(reasons),
+                     "reasons": ";".join(reasons)})
         images.update({f"{method}/{n}": im for n, im in res.images.items()})
     return rows, images
+
+
+def _masks_of(cfg: TrialsConfig, source: Source, maps: dict, part):
+    """(function masks, object masks or None) of a rendered pile, as ``run_job`` makes them."""
+    from assembly.oracle import oracle_masks
+
+    if source.masks == "oracle":
+        return oracle_masks(maps, part)
+    first = _estimator_cfg(cfg, next((m for m in cfg.methods if m != "gt"), "fc"))
+    depth = maps["depth_m"]
+    return (model_masks(_predictor(source.model), depth, first),
+            model_objects(_predictor(source.objects_model), depth, first) if source.objects_model else None)
+
+
+def _untried(candidates: list[dict], tried: list[np.ndarray], radius_m: float = 0.02) -> dict | None:
+    """The first candidate whose G is more than ``radius_m`` from every G already tried."""
+    for c in candidates:
+        g = np.asarray(c["G"]["position_world"], dtype=np.float64)
+        if all(np.linalg.norm(g - p) > radius_m for p in tried):
+            return c
+    return None
 
 
 def _row(job: Job, method: str, poses: dict, cand: dict | None, res, why: str) -> dict:

@@ -13,6 +13,7 @@ rods: [rod_A]
 methods: [fc, baseline]
 snapshots: 1
 workers: 1
+retries: 2
 cache_dir: {cache}
 pile: {{parts_min: 3, parts_max: 3}}
 camera: {{width: 320, height: 240, fx_px: 290.0, height_m: 0.75}}
@@ -38,9 +39,30 @@ def test_same_seed_same_table_serial_or_pool(small_config, tmp_path):
     rows = a["rows"]
     assert [(r["rod"], r["trial"], r["method"]) for r in rows] == [("rod_A", 0, "fc"), ("rod_A", 0, "baseline")]
     assert all(r["success"] in (0, 1) and (r["success"] == 1) == (r["reason"] == "") for r in rows)
+    # every attempt is counted: its reasons, the last one the row's
+    for r in rows:
+        got = r["reasons"].split(";")
+        assert 1 <= r["attempts"] == len(got) <= 3
+        assert got[-1] == (r["reason"] or "success")
+        assert all(x in ("approach_collision", "missed_grasp", "tangled_lift") for x in got[:-1])
     text = (tmp_path / "a" / "tables.md").read_text()
     assert "Table 1" in text and "Table 2" in text and "| rod A |" in text
     assert b["means"] == a["means"]
+
+
+def test_a_retry_takes_the_best_candidate_not_yet_tried():
+    import numpy as np
+
+    from assembly.config import TrialsConfig
+    from assembly.run import _untried
+
+    cands = [{"G": {"position_world": [0.0, 0.0, 0.05]}}, {"G": {"position_world": [0.01, 0.0, 0.05]}},
+             {"G": {"position_world": [0.1, 0.0, 0.05]}}]
+    assert _untried(cands, []) is cands[0]
+    assert _untried(cands, [np.array([0.0, 0.0, 0.05])]) is cands[2]  # 1 cm away is the same grasp
+    assert _untried(cands, [np.array([0.0, 0.0, 0.05]), np.array([0.1, 0.0, 0.05])]) is None
+    with pytest.raises(ValueError, match="retries"):
+        TrialsConfig(retries=-1)
 
 
 def test_cli_bad_config_key_is_one_line_and_writes_nothing(tmp_path, capsys):

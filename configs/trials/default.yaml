@@ -7,6 +7,7 @@ methods: [baseline, fc_or, fc, or]
 estimator: null          # estimator YAML; null = its defaults (paper weights)
 snapshots: 4
 workers: 2
+retries: 2               # after a failure the robot notices in the bin: back out, re-image, try the best untried candidate
 pile:
   parts_min: 6
   parts_max: 10
