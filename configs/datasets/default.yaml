@@ -1,9 +1,9 @@
 # The default dataset (`make dataset`): rods A-D, one rod type per scene (paper 5.1),
-# 10-15 rods a pile, 640x480 depth. 40 piles x 4 views x 2 picking states = 320 frames:
-# a few minutes on 2 cores. Every key not given here keeps its default (docs/datagen.md).
+# 10-15 rods a pile, 640x480 depth. 100 piles x 4 views x 2 picking states = 800 frames:
+# about a minute on 2 cores. Every key not given here keeps its default (docs/datagen.md).
 parts: [rod_A, rod_B, rod_C, rod_D]
 parts_per_scene: [10, 15]
-scenes: 40
+scenes: 100
 seed: 0
 views_per_pile: 4
 picking_steps: 1

@@ -1,25 +1,30 @@
-# Sized for 2 CPU cores: resnet18-FPN at 320 x 240, trained from scratch (GroupNorm).
+# Sized for 2 CPU cores: resnet18-FPN (lite heads) trained from scratch (GroupNorm) on
+# random 240 x 320 windows of the 640 x 480 frames at their own resolution (the holes and
+# rings are a few pixels wide: halving the image lost them), evaluated on whole frames.
+# `make train` on `make dataset`'s default: about 30 minutes (docs/train.md, "Measured").
 seed: 0
-epochs: 5
+epochs: 3
 device: cpu
 amp: false
 cpu_threads: 0           # 0 = torch's default; 1 is faster when other jobs share the cores
 model:
   arch: resnet18_fpn_lite
-  min_size: 240
-  max_size: 320
+  min_size: 480          # evaluation and export: whole frames, unscaled
+  max_size: 640
+  resize_train: false    # training windows reach the network unscaled
   pretrained: none
   norm: gn
   anchor_sizes: [16, 32, 64, 128, 256]
   rpn_batch_size_per_image: 128
   box_batch_size_per_image: 128
+  box_detections_per_img: 200   # a 15-rod pile has up to 75 function regions
 data:
   task: functions
   channels: depth3
   batch_size: 2
   workers: 1
-  max_val_images: 40
-  aug: {hflip: 0.5, vflip: 0.5, rot90: 0.5, depth_noise_m: 0.0005, dropout: 0.002, scale_jitter: 0.0}
+  max_val_images: 32
+  aug: {crop: [240, 320], hflip: 0.5, vflip: 0.5, rot90: 0.5, depth_noise_m: 0.0005, dropout: 0.002, scale_jitter: 0.0}
 optim:
   name: adamw
   lr: 0.001
