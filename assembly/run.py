@@ -190,7 +190,7 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
             c, w = None, ""
             try:
                 est = estimate(a_maps["depth_m"], a_maps["K"], a_masks, est_cfg, a_maps["T_world_cam"],
-                               objects=a_objects,
+                               objects=a_objects, avoid_world=tried or None,
                                mask_source="oracle" if source.masks == "oracle" else "model")
                 c = _untried(est["candidates"], tried)
             except UserError as e:

@@ -299,23 +299,25 @@ def path_hits(points_cam, depth, K, cfg, T_world_cam=None) -> int:
     return int(hits.sum())
 
 
-def _clear_grasp(depth, K, mask, cfg, bbox, hint, T_world_cam):
+def _clear_grasp(depth, K, mask, cfg, bbox, hint, T_world_cam, keep=None):
     """(peak, G) on ``mask``: Graspability's peak, and while the gripper's 3D path from it
     is blocked (``path_hits``) up to ``cfg.path_retries`` more peaks with a disc of
     ``finger_width_m`` around the blocked ones taken out of the region; the first clear
-    one, else the first. (None, None) when nothing is graspable."""
+    one, else the first. ``keep`` (H, W) bool: where a peak may lie (``avoid_mask``).
+    (None, None) when nothing is graspable."""
     import cv2
 
     ang = hint[1] if hint is not None else None
     jaw = hint[0] if hint is not None else None
-    peak = graspability(depth, K, mask, cfg.gripper, cfg.graspability, bbox, ang)
+    peak = graspability(depth, K, mask if keep is None else mask & keep, cfg.gripper,
+                        cfg.graspability, bbox, ang)
     if peak is None:
         return None, None
     G = _grasp_params(peak, mask, depth, K, cfg, T_world_cam, jaw)
     first = (peak, G)
     if not cfg.path_check or G["_path_hits"] == 0 or cfg.path_retries == 0:
         return first
-    left = mask.copy()
+    left = mask.copy() if keep is None else mask & keep
     for _ in range(cfg.path_retries):
         col, row = peak.px
         z = float(depth[row, col]) or 0.7
@@ -332,6 +334,26 @@ def _clear_grasp(depth, K, mask, cfg, bbox, hint, T_world_cam):
         if G["_path_hits"] == 0:
             return peak, G
     return first
+
+
+def avoid_mask(shape: tuple[int, int], K, T_world_cam, points_world, radius_m: float) -> np.ndarray | None:
+    """(H, W) bool, False within ``radius_m`` of each world point (n, 3) as the camera sees
+    it (a disc of that radius at the point's depth): where a robot that failed there does
+    not grasp again. None without points."""
+    import cv2
+
+    if not len(points_world):
+        return None
+    T = np.linalg.inv(np.asarray(T_world_cam, dtype=np.float64))
+    keep = np.ones(shape, np.uint8)
+    for p in np.asarray(points_world, dtype=np.float64).reshape(-1, 3):
+        q = T[:3, :3] @ p + T[:3, 3]
+        if q[2] <= 0:
+            continue
+        u, v = K[0, 0] * q[0] / q[2] + K[0, 2], K[1, 1] * q[1] / q[2] + K[1, 2]
+        r = max(int(np.ceil(radius_m * K[0, 0] / q[2])), 1)
+        cv2.circle(keep, (int(round(u)), int(round(v))), r, 0, -1)
+    return keep.astype(bool)
 
 
 def _action_params(point, T_world_cam):
@@ -441,7 +463,7 @@ def _view_cos(point: np.ndarray, normal: np.ndarray) -> float:
     return float(-(p @ normal) / max(np.linalg.norm(p), 1e-9))
 
 
-def _estimate_function(depth, K, masks, cfg, T_world_cam, objects):
+def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
     if not masks:
         raise UserError(
             "masks: empty scene: no function masks (nothing in view, or the model detected "
@@ -495,7 +517,7 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects):
         if i not in peaks:
             g = grasping[i]
             hints[i] = across_jaw(g.points, K, cfg)
-            peaks[i] = _clear_grasp(depth, K, g.mask, cfg, g.bbox, hints[i], T_world_cam)
+            peaks[i] = _clear_grasp(depth, K, g.mask, cfg, g.bbox, hints[i], T_world_cam, keep)
         peak, G = peaks[i]
         if peak is None:
             log.info("action region %d: its grasping region %d has no graspable position", j, i)
@@ -518,7 +540,7 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects):
     return cands
 
 
-def _estimate_baseline(depth, K, cfg, T_world_cam, objects):
+def _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep=None):
     if objects is None:
         raise UserError(
             "method baseline: needs object masks (an objects model or --oracle); "
@@ -550,7 +572,7 @@ def _estimate_baseline(depth, K, cfg, T_world_cam, objects):
         # the same gripper rule as the function method, on the whole part
         pts = crop_cloud(depth, K, box)[mask[r0:r1, c0:c1] & (depth[r0:r1, c0:c1] > 0)]
         hint = across_jaw(pts, K, cfg)
-        peak, G = _clear_grasp(depth, K, mask, cfg, box, hint, T_world_cam)
+        peak, G = _clear_grasp(depth, K, mask, cfg, box, hint, T_world_cam, keep)
         if peak is None:
             continue
         cands.append(
@@ -595,6 +617,7 @@ def estimate(
     scene: int | None = None,
     frame: int | None = None,
     mask_source: str = "model",
+    avoid_world=None,
 ) -> dict:
     """Estimate JSON (CONTRACTS.md "Estimate") for one depth image.
 
@@ -604,8 +627,9 @@ def estimate(
     "part_id"}``. ``objects``: object (whole part) masks ``{"mask", "score",
     "part_id"}`` for object_recog (w3) and the baseline. ``T_world_cam``: 4x4, or None
     (then the ``*_world`` fields are null and angles are in the camera frame).
-    Candidates: the chosen one first, then by grasp confidence. Bad input raises
-    UserError.
+    Candidates: the chosen one first, then by grasp confidence. ``avoid_world``: (n, 3)
+    world points (needs ``T_world_cam``) where no grasp may be found again, within
+    ``cfg.gripper.finger_width_m`` (a robot's failed grasps). Bad input raises UserError.
     """
     depth = to_metres(depth_m, cfg)
     K = _check_inputs(depth, K, masks, objects)
@@ -614,10 +638,13 @@ def estimate(
         if objects is not None
         else None
     )
+    keep = None
+    if avoid_world is not None and T_world_cam is not None:
+        keep = avoid_mask(depth.shape, K, T_world_cam, avoid_world, cfg.gripper.finger_width_m)
     if cfg.method == "function":
-        cands = _estimate_function(depth, K, masks, cfg, T_world_cam, objects)
+        cands = _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep)
     else:
-        cands = _estimate_baseline(depth, K, cfg, T_world_cam, objects)
+        cands = _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep)
     keyed = [(rank_key(c, cfg), c) for c in cands]
     keyed.sort(key=lambda kc: kc[0])
     cands = [c for _, c in keyed]

@@ -427,3 +427,17 @@ def test_rank_puts_blocked_then_oblique_then_leaning_grasps_after_the_rest():
     order = sorted(cands, key=lambda k: rank_key(cands[k], cfg))
     assert order == ["best", "turn ok", "weak", "leaning", "oblique", "blocked"]
     assert "_view_cos" not in cands["best"]["G"] and "_path_hits" not in cands["best"]["G"]
+
+
+def test_a_failed_grasp_is_not_found_again_where_the_robot_is_told_to_avoid():
+    depth, _, _, masks, _ = _scene([ROD])
+    T = np.array([[1.0, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.8], [0, 0, 0, 1]])
+    first = estimate(depth, K, masks, EstimatorConfig(), T_world_cam=T)["candidates"][0]
+    g1 = np.array(first["G"]["position_world"])
+    # the visible bar is 50 mm long: with a finger width (22 mm) around G taken out, no room
+    # is left for the pads on it
+    again = estimate(depth, K, masks, EstimatorConfig(), T_world_cam=T, avoid_world=[g1])
+    assert again["candidates"] == []
+    # a point off the bar changes nothing
+    far = estimate(depth, K, masks, EstimatorConfig(), T_world_cam=T, avoid_world=[g1 + [0.0, 0.1, 0.0]])
+    assert far["candidates"][0]["G"] == first["G"]
