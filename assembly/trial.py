@@ -112,6 +112,14 @@ class TrialConfig:
     insert_depth_m: float = 0.015  # hole centre below the shaft top
     lower_extra_m: float = 0.01  # the arm aims A this far below the insertion depth
     max_tilt_deg: float = 20.0
+    # force-controlled insertion (a UR's force mode): push with this force once the wrist
+    # senses contact_force_n, spiralling out; null: lower by position, stop where blocked
+    insert_force_n: float | None = 5.0
+    contact_force_n: float = 2.0
+    search_radius_m: float = 0.006
+    search_pitch_m: float = 0.0015
+    search_speed_m_s: float = 0.01
+    search_time_s: float = 4.0
     retreat_settle_s: float = 0.5  # after backing out of a failed grasp, the pile settles this long
     # the wrist weighs the load during the hold (a wrist force sensor, e.g. Robotiq FT 300:
     # 0.1 N noise): more than this many times the part's weight (known from its model) is
@@ -582,9 +590,12 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
             return "gripper_shaft_collision"
         return "blocked" if t.pose_error(p_cmd) > cfg.track_tol_m else None
 
-    why = t.move(T_in, cfg.lower_speed_m_s, on_lower)
-    if why == "blocked":
-        g.command(g.pose())
+    if cfg.insert_force_n is None:
+        why = t.move(T_in, cfg.lower_speed_m_s, on_lower)
+        if why == "blocked":
+            g.command(g.pose())
+    else:
+        _force_insert(t, T_in)
     t.step(int(0.2 / dt))
     record("lower")
     t.snapshot("insert", top)
@@ -626,6 +637,63 @@ def _retreat(t: _Trial, res: TrialResult, T_pre: np.ndarray, gap_m: float) -> Tr
     t.step(int(round(t.cfg.retreat_settle_s / t.cfg.timestep_s)))
     res.pile_after = {k: t.part_pose(k) for k in sorted(t.bodies)}
     return res
+
+
+def _wrist_fz(t: _Trial) -> float:
+    """The vertical force the arm holds the gripper (and its load) up with, N."""
+    return float(t.pb.getConstraintState(t.grip.constraint, physicsClientId=t.cid)[2])
+
+
+def _force_insert(t: _Trial, T_in: np.ndarray) -> None:
+    """Lower towards ``T_in`` as a force-controlled arm inserts: the wrist's load against
+    its reading at hover is the contact force; once it exceeds ``contact_force_n`` the arm
+    pushes down with ``insert_force_n`` (an admittance loop on z) while the TCP spirals
+    out (``search_pitch_m`` a turn, at ``search_speed_m_s``, to ``search_radius_m``); it
+    ends when the TCP is within 2 mm of ``T_in``'s height, the spiral is out, or
+    ``search_time_s`` has passed. A light push keeps the rim's moment on the grip small
+    (the pads hold the part by friction)."""
+    cfg, g, dt = t.cfg, t.grip, t.cfg.timestep_s
+    n_ref = max(1, int(0.1 / dt))
+    ref = 0.0
+    for _ in range(n_ref):
+        t.step(1)
+        ref += _wrist_fz(t) / n_ref
+    pos0, quat = t.pb.getBasePositionAndOrientation(g.body, physicsClientId=t.cid)
+    pos0 = np.asarray(pos0, dtype=np.float64)
+    z_end = float(T_in[2, 3])
+    z = float(pos0[2])
+    f = 0.0
+    # descend at lower_speed until the contact force rises
+    while z > z_end:
+        z = max(z_end, z - cfg.lower_speed_m_s * dt)
+        g.command_pq([pos0[0], pos0[1], z], list(quat))
+        t.step(1)
+        f = 0.8 * f + 0.2 * (ref - _wrist_fz(t))
+        if f > cfg.contact_force_n or t.shaft_touched:
+            break
+    if t.shaft_touched or f <= cfg.contact_force_n:
+        t.step(int(0.1 / dt))
+        return
+    # contact: push with insert_force_n and spiral out until the part drops in
+    gain = 0.004  # m/s per N of force error: an admittance loop, stable against the stiff contact
+    theta, r = 0.0, 0.0
+    for _ in range(int(round(cfg.search_time_s / dt))):
+        f = 0.8 * f + 0.2 * (ref - _wrist_fz(t))
+        z = max(z_end, z - gain * (cfg.insert_force_n - f) * dt)
+        theta += cfg.search_speed_m_s * dt / max(r, cfg.search_pitch_m)
+        r = cfg.search_pitch_m * theta / (2.0 * math.pi)
+        if r > cfg.search_radius_m:
+            break
+        xy = pos0[:2] + r * np.array([math.cos(theta), math.sin(theta)])
+        g.command_pq([float(xy[0]), float(xy[1]), z], list(quat))
+        t.step(1)
+        cur = t.pb.getBasePositionAndOrientation(g.body, physicsClientId=t.cid)[0]
+        if t.shaft_touched or cur[2] < z_end + 0.002:
+            break
+    # the part went down the shaft: finish the stroke there; else stay where it gave up
+    cur = np.asarray(t.pb.getBasePositionAndOrientation(g.body, physicsClientId=t.cid)[0])
+    down = cur[2] < z_end + 0.002
+    g.command_pq([float(cur[0]), float(cur[1]), z_end if down else float(cur[2])], list(quat))
 
 
 def _grip_words(res: TrialResult) -> str:

@@ -188,3 +188,16 @@ def test_the_wrist_weighs_the_lift_and_puts_back_a_load_heavier_than_the_part(ro
     res = run_trial(scene, est, TrialConfig(payload_ratio=0.25))
     assert res.reason == "tangled_lift" and "wrist weighed" in res.detail
     assert np.linalg.norm(res.pile_after[1][:3, 3] - T[:3, 3]) < 0.01
+
+
+def test_a_hole_landing_on_the_shafts_rim_is_found_by_the_force_controlled_spiral(rod):
+    part, scene, T, top = rod
+    x_bar, _, a_world = _bar_and_ring(part, T)
+    # the robot believes A 4 mm along the bar from the hole's axis (radial clearance 2.5 mm)
+    est = _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], np.asarray(a_world) + [0.004, 0.0, 0.0])
+    blind = run_trial(scene, est, TrialConfig(insert_force_n=None))  # lowered by position
+    assert blind.reason == "missed_shaft" and blind.hover_offset_m > 0.0025
+    assert blind.hole_tilt_deg > 20.0  # the ring sat on the rim and the bar pivoted in the pads
+    res = run_trial(scene, est, TrialConfig())  # contact sensed, light push, spiral out
+    assert res.success, res
+    assert res.hole_tilt_deg < 10.0
