@@ -342,17 +342,17 @@ def avoid_mask(shape: tuple[int, int], K, T_world_cam, points_world, radius_m: f
     not grasp again. None without points."""
     import cv2
 
+    from funcbin.depth import project
+
     if not len(points_world):
         return None
     T = np.linalg.inv(np.asarray(T_world_cam, dtype=np.float64))
+    q = np.asarray(points_world, dtype=np.float64).reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
+    q = q[q[:, 2] > 0]
     keep = np.ones(shape, np.uint8)
-    for p in np.asarray(points_world, dtype=np.float64).reshape(-1, 3):
-        q = T[:3, :3] @ p + T[:3, 3]
-        if q[2] <= 0:
-            continue
-        u, v = K[0, 0] * q[0] / q[2] + K[0, 2], K[1, 1] * q[1] / q[2] + K[1, 2]
-        r = max(int(np.ceil(radius_m * K[0, 0] / q[2])), 1)
-        cv2.circle(keep, (int(round(u)), int(round(v))), r, 0, -1)
+    # the pixel holding a point is floor(u), floor(v) (funcbin.depth's convention)
+    for (u, v), z in zip(np.floor(project(q, K)).astype(int), q[:, 2], strict=True):
+        cv2.circle(keep, (int(u), int(v)), max(int(np.ceil(radius_m * K[0, 0] / z)), 1), 0, -1)
     return keep.astype(bool)
 
 
