@@ -133,13 +133,12 @@ def build_model(cfg: ModelConfig, num_classes: int):
     else:
         from torchvision.ops import misc as misc_nn_ops
 
-        norm_layer = {
-            "frozen_bn": misc_nn_ops.FrozenBatchNorm2d,
-            "bn": torch.nn.BatchNorm2d,
-            "gn": lambda c: torch.nn.GroupNorm(32, c),
-        }[cfg.norm]
+        def gn(c):
+            return torch.nn.GroupNorm(32, c)
+
+        norm_layer = {"frozen_bn": misc_nn_ops.FrozenBatchNorm2d, "bn": torch.nn.BatchNorm2d, "gn": gn}[cfg.norm]
         backbone = resnet18(weights=None, norm_layer=norm_layer)
-        head_norm = (lambda c: torch.nn.GroupNorm(32, c)) if cfg.head_norm == "gn" else None
+        head_norm = gn if cfg.head_norm == "gn" else None
         if cfg.arch == "resnet18_fpn_tiny":
             # CPU tests: fewer FPN channels and smaller heads
             model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 64, head_norm), num_classes, kw, 256,
