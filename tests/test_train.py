@@ -176,6 +176,29 @@ def test_crop_takes_a_window_at_full_resolution_and_drops_slivers():
     assert emptied > 0
 
 
+def test_crop_on_parts_keeps_the_window_on_the_pile():
+    depth = np.full((96, 128), 0.8, np.float32)
+    masks = np.zeros((2, 96, 128), np.uint8)
+    masks[0, 4:20, 100:120] = 1  # a small part near the top-right corner
+    on_parts = AugConfig(hflip=0, vflip=0, rot90=0, crop=[48, 64], crop_on="parts")
+    anywhere = AugConfig(hflip=0, vflip=0, rot90=0, crop=[48, 64])
+    whole = [bool(augment(depth, masks, c, np.random.default_rng(s))[1][0].sum() == 320)
+             for c in (on_parts, anywhere) for s in range(32)]
+    assert all(whole[:32]) and not all(whole[32:])  # it fits the window: always all of it
+    # parts spread wider than the window: it stays within their span (rows 4..79, cols 0..119)
+    masks[1, 60:80, 0:12] = 1
+    starts = set()
+    for seed in range(32):
+        depth = np.random.default_rng(seed).uniform(0.6, 0.9, (96, 128)).astype(np.float32)
+        d, _ = augment(depth, masks, on_parts, np.random.default_rng(seed))
+        (y0, x0), = [(i, j) for i in range(49) for j in range(65) if np.array_equal(depth[i:i + 48, j:j + 64], d)]
+        assert 4 <= y0 <= 80 - 48 and 0 <= x0 <= 120 - 64
+        starts.add((y0, x0))
+    assert len(starts) > 8  # and moves within it
+    with pytest.raises(ValueError, match="crop_on"):
+        AugConfig(crop_on="pile")
+
+
 def test_crop_needs_native_scale_training_and_the_model_keeps_crop_size():
     with pytest.raises(ValueError, match="resize_train"):
         TrainConfig(data=DataConfig(aug=AugConfig(crop=[64, 64])))

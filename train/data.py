@@ -39,8 +39,14 @@ class AugConfig:
     # [height, width] px: train on a random window of the frame at its own resolution
     # (with model.resize_train: false); parts cut to under CROP_MIN_PX pixels are dropped
     crop: list[int] | None = None
+    # where the window may lie: "frame" = anywhere in the frame; "parts" = so that it covers
+    # as much of the box around all the frame's parts as it can (the pile fills the middle of
+    # the frame: a window anywhere holds ~60 % of its regions, one on the pile ~95 %)
+    crop_on: str = "frame"
 
     def __post_init__(self) -> None:
+        if self.crop_on not in ("frame", "parts"):
+            raise ValueError("data.aug.crop_on: 'frame' or 'parts'")
         if self.crop is not None and (len(self.crop) != 2 or any(int(c) < 32 for c in self.crop)):
             raise ValueError("data.aug.crop: give [height, width] in pixels, each >= 32, or null")
         for k in ("hflip", "vflip", "rot90", "dropout"):
@@ -150,6 +156,14 @@ def _boxes_from_masks(masks: np.ndarray) -> np.ndarray:
 CROP_MIN_PX = 16  # a part cut by the crop window to fewer pixels than this is no target
 
 
+def _window_on(occupied: np.ndarray, at: float, size: int, full: int) -> int:
+    """A window start along one axis: uniform (``at`` in [0, 1)) over the starts from which a
+    ``size``-long window covers as much of the span of ``occupied`` as it can."""
+    idx = np.flatnonzero(occupied)
+    lo, hi = sorted((int(idx[0]), int(idx[-1]) + 1 - size))
+    return int(np.clip(lo + int(at * (hi - lo + 1)), 0, full - size))
+
+
 def augment(depth_m: np.ndarray, masks: np.ndarray, cfg: AugConfig, rng: np.random.Generator):
     """Crop, flips, 90-degree rotations, scale jitter, depth noise and dropout.
 
@@ -165,7 +179,11 @@ def augment(depth_m: np.ndarray, masks: np.ndarray, cfg: AugConfig, rng: np.rand
     at = rng.random(2)
     if cfg.crop is not None:
         (h, w), (ch, cw) = depth_m.shape, (min(int(c), d) for c, d in zip(cfg.crop, depth_m.shape, strict=True))
-        y0, x0 = int(at[0] * (h - ch + 1)), int(at[1] * (w - cw + 1))
+        if cfg.crop_on == "parts" and masks.any():
+            y0, x0 = (_window_on(m, at_k, c, d) for m, at_k, c, d in
+                      ((masks.any(axis=(0, 2)), at[0], ch, h), (masks.any(axis=(0, 1)), at[1], cw, w)))
+        else:
+            y0, x0 = int(at[0] * (h - ch + 1)), int(at[1] * (w - cw + 1))
         depth_m, masks = depth_m[y0:y0 + ch, x0:x0 + cw], masks[:, y0:y0 + ch, x0:x0 + cw]
         # emptied, not removed, so masks stay aligned with the caller's labels
         masks = masks * (masks.sum(axis=(1, 2), dtype=np.int64) >= CROP_MIN_PX)[:, None, None].astype(np.uint8)
