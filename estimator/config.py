@@ -147,6 +147,9 @@ class EstimatorConfig:
     pre_grasp_m: float = 0.06
     # a blocked grasp: this many more Graspability peaks tried on the rest of its region
     path_retries: int = 0
+    # a blocked grasp: its approach tilted about the jaw axis by these angles (degrees,
+    # each either way, smallest first) until its path is clear; [] = off
+    reorient_deg: list = field(default_factory=lambda: [10.0, 20.0, 30.0])
     # the bin's inner volume in the world frame [[x0, y0, z0], [x1, y1, z1]] (z0 the
     # floor top, z1 the wall top): known cell geometry; null = no bin check
     bin_inner_box_m: list | None = None
@@ -164,6 +167,8 @@ class EstimatorConfig:
             raise ValueError("prefer_approach_tilt_deg: must be in (0, 90] (90 = off)")
         if not 0 < self.prefer_max_turn_deg <= 90:
             raise ValueError("prefer_max_turn_deg: must be in (0, 90] (90 = off)")
+        if any(not 0 <= abs(float(d)) <= 60 for d in self.reorient_deg):
+            raise ValueError(f"reorient_deg: angles within [-60, 60] degrees, got {self.reorient_deg}")
         if self.path_retries < 0:
             raise ValueError("path_retries: must be >= 0")
         if self.path_margin_m < 0 or self.pre_grasp_m < 0:

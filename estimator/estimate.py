@@ -174,21 +174,41 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
     # how deep past G the tips go: Graspability's tip depth, kept tip_clearance_m above
     # the highest surface under the fingers (depth along the view, a bound along the approach)
     gr = cfg.gripper
-    # a leaning approach tilts the pads: their lower corners reach below the tips' centre
-    sin_t = float(np.sqrt(max(0.0, 1.0 - min(1.0, abs(float(approach[2]))) ** 2)))
-    corner = 0.5 * float(np.hypot(gr.finger_thickness_m, gr.finger_width_m)) * sin_t
-    tip = min(peak.free_depth_m - gr.tip_clearance_m - corner, peak.tip_depth_m)
-    insertion = max(tip - float(pos[2]), gr.min_insertion_m)
+
+    def insertion_for(a) -> float:
+        # a leaning approach tilts the pads: their lower corners reach below the tips' centre
+        sin_t = float(np.sqrt(max(0.0, 1.0 - min(1.0, abs(float(a[2]))) ** 2)))
+        corner = 0.5 * float(np.hypot(gr.finger_thickness_m, gr.finger_width_m)) * sin_t
+        tip = min(peak.free_depth_m - gr.tip_clearance_m - corner, peak.tip_depth_m)
+        return max(tip - float(pos[2]), gr.min_insertion_m)
+
+    insertion = insertion_for(approach)
     if jaw[0] < -1e-9 or (abs(jaw[0]) <= 1e-9 and jaw[1] < 0):
         jaw = -jaw  # the jaws are symmetric: one sign, for stable output
+    hits = 0
+    tilt = 0.0
+    if cfg.path_check:
+        def hits_for(a, ins) -> int:
+            pts = gripper_points(pos + ins * a, a, jaw, cfg.gripper.opening_m, gr, cfg.pre_grasp_m)
+            return path_hits(pts, depth, K, cfg, T_world_cam)
+
+        hits = hits_for(approach, insertion)
+        # a blocked path (a bin wall, a neighbour): the same grasp approached tilted about
+        # the jaw axis -- the pads still close across the bar, their faces still parallel
+        # to its sides -- the least tilt whose path is clear
+        for deg in sorted({abs(float(d)) for d in cfg.reorient_deg if d}) if hits else ():
+            done = False
+            for sgn in (1.0, -1.0):
+                a = _rotate(approach, jaw, np.radians(sgn * deg))
+                ins = insertion_for(a)
+                if hits_for(a, ins) == 0:
+                    approach, insertion, hits, tilt, done = a, ins, 0, sgn * deg, True
+                    break
+            if done:
+                break
     turn = squaring_turn(approach, jaw, jaw_hint) if peak.fallback else 0.0
     shift = float(peak.shift_m) * float(img_jaw @ jaw)  # along the output jaw axis
     R_cam = np.column_stack([jaw, np.cross(approach, jaw), approach])
-    hits = 0
-    if cfg.path_check:
-        pts = gripper_points(pos + insertion * approach, approach, jaw, cfg.gripper.opening_m,
-                             gr, cfg.pre_grasp_m)
-        hits = path_hits(pts, depth, K, cfg, T_world_cam)
     out = {
         "position_cam": _r(pos),
         "jaw_angle_rad": round(float(peak.jaw_angle_rad), 6),
@@ -199,6 +219,8 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
         "insertion_m": round(float(insertion), 6),
         "turn_rad": round(float(turn), 6),
         "shift_m": round(shift, 6),
+        # the approach's tilt (deg) about the jaw axis from the face normal (reorient_deg)
+        "reorient_deg": round(float(tilt), 3),
         # cos of the approach to the viewing ray (popped before output; ranks candidates)
         "_view_cos": float(approach @ pos / max(np.linalg.norm(pos), 1e-9)),
         # gripper points on the approach path inside matter (popped; ranks candidates)
@@ -213,6 +235,14 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
         out["jaw_axis_world"] = _r(T[:3, :3] @ jaw)
     out["angles_rad"] = _r(Rotation.from_matrix(R).as_euler("xyz"))
     return out
+
+
+def _rotate(v, axis, angle_rad: float) -> np.ndarray:
+    """``v`` (3,) turned by ``angle_rad`` about the unit ``axis`` (3,) (Rodrigues)."""
+    v = np.asarray(v, dtype=np.float64)
+    k = np.asarray(axis, dtype=np.float64)
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    return v * c + np.cross(k, v) * s + k * (k @ v) * (1.0 - c)
 
 
 def squaring_turn(approach, jaw, across) -> float:
@@ -589,9 +619,44 @@ def _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep=None):
     return cands
 
 
+def action_points(depth_m, K, masks: list[dict], cfg: EstimatorConfig, T_world_cam,
+                  objects: list[dict] | None = None) -> list[dict]:
+    """Every action point the method measures in one image, without grasps: ``[{"position_world"
+    (3,), "normal_world" (3,) unit, towards the camera}]``. ``method: function``: the action
+    regions of the function masks (4.2.2, the classes of ``cfg.action_classes``);
+    ``baseline``: the most visible hole inside each object mask (its hole detection). What a
+    robot measures when it looks at a part it already holds (assembly's second look)."""
+    depth = to_metres(depth_m, cfg)
+    K = _check_inputs(depth, K, masks, objects)
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    found = []
+    if cfg.method == "function":
+        if masks:
+            found = [(x.action_point, x.normal) for x in function_regions(depth, K, masks, cfg)[1]]
+    else:
+        cos_max = np.cos(np.radians(cfg.max_tilt_deg))
+        for i, o in enumerate(objects or []):
+            mask = np.asarray(o["mask"], dtype=bool)
+            for hm in inner_components(mask, cfg.min_region_px):
+                hole = hole_region(i, None, mask, hm, depth, K, cfg.plane_inlier_m, cfg.action_point,
+                                   o.get("part_id"))
+                if hole is not None and _view_cos(hole.action_point, hole.normal) >= cos_max:
+                    found.append((hole.action_point, hole.normal))
+                    break
+    out = []
+    for p, n in found:
+        n = np.asarray(n, dtype=np.float64)
+        if n @ np.asarray(p, dtype=np.float64) > 0:
+            n = -n  # towards the camera
+        out.append({"position_world": T[:3, :3] @ np.asarray(p, dtype=np.float64) + T[:3, 3],
+                    "normal_world": T[:3, :3] @ n})
+    return out
+
+
 def rank_key(c: dict, cfg: EstimatorConfig) -> tuple:
     """Sort key of a candidate (smaller first); pops its private ``_view_cos`` and
-    ``_path_hits`` from ``c["G"]``: clear paths, then squaring turns within
+    ``_path_hits`` from ``c["G"]``: clear paths (along the face normal, then tilted about
+    the jaw axis: ``reorient_deg``), then squaring turns within
     ``prefer_max_turn_deg``, then approaches within ``prefer_approach_tilt_deg`` of the
     view, then grasp confidence, pair score, action index."""
     v = c["G"].pop("_view_cos")
@@ -603,7 +668,10 @@ def rank_key(c: dict, cfg: EstimatorConfig) -> tuple:
     steep = bool(v < np.cos(np.radians(cfg.prefer_approach_tilt_deg)))
     # pads closing on a bar far off across it hold it by its edges: it turns, flips or slips
     oblique = bool(abs(c["G"].get("turn_rad", 0.0)) > np.radians(cfg.prefer_max_turn_deg))
-    return (blocked, oblique, steep, -c["grasp_confidence"], -(c["pair_score"] or 0.0),
+    # a path cleared only by tilting the approach off the face normal (reorient_deg): after
+    # the grasps that are clear along it
+    tilted = bool(c["G"].get("reorient_deg", 0.0))
+    return (blocked, tilted, oblique, steep, -c["grasp_confidence"], -(c["pair_score"] or 0.0),
             c["action_index"])
 
 

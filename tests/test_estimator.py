@@ -289,7 +289,7 @@ def test_model_detections_become_masks_with_taxonomy_functions():
     class FakePredictor:  # what infer.load returns: categories + __call__(depth) -> dict
         categories = [{"id": c["id"], "name": c["name"]} for c in cats.values()]
 
-        def __call__(self, d):
+        def __call__(self, d, score_threshold=0.0):  # the filter is kept too: a predictor may not apply it
             ms = [m for m in masks if m["function"] != "action"] + [{"category": "grasping", "mask": masks[0]["mask"]}]
             return {
                 "labels": np.array([cats[m["category"]]["id"] for m in ms]),
@@ -411,21 +411,22 @@ def test_grasp_off_the_middle_reports_how_far_the_pads_move_the_part():
     assert _centred(m, ok, 4, 12, 3) == (12.0, 15.0)
 
 
-def test_rank_puts_blocked_then_oblique_then_leaning_grasps_after_the_rest():
+def test_rank_puts_blocked_then_tilted_then_oblique_then_leaning_grasps_after_the_rest():
     from estimator.config import EstimatorConfig
     from estimator.estimate import rank_key
 
     cfg = EstimatorConfig()
 
-    def cand(conf, hits=0, turn_deg=0.0, view_cos=1.0, idx=0):
-        return {"G": {"_view_cos": view_cos, "_path_hits": hits, "turn_rad": np.radians(turn_deg)},
+    def cand(conf, hits=0, turn_deg=0.0, view_cos=1.0, idx=0, tilt=0.0):
+        return {"G": {"_view_cos": view_cos, "_path_hits": hits, "turn_rad": np.radians(turn_deg),
+                      "reorient_deg": tilt},
                 "grasp_confidence": conf, "pair_score": 1.0, "action_index": idx}
 
     cands = {"best": cand(0.9), "weak": cand(0.3, idx=1), "leaning": cand(0.95, view_cos=0.5),
              "oblique": cand(0.99, turn_deg=40.0), "turn ok": cand(0.5, turn_deg=20.0, idx=2),
-             "blocked": cand(1.0, hits=3)}
+             "tilted": cand(0.98, tilt=20.0), "blocked": cand(1.0, hits=3)}
     order = sorted(cands, key=lambda k: rank_key(cands[k], cfg))
-    assert order == ["best", "turn ok", "weak", "leaning", "oblique", "blocked"]
+    assert order == ["best", "turn ok", "weak", "leaning", "oblique", "tilted", "blocked"]
     assert "_view_cos" not in cands["best"]["G"] and "_path_hits" not in cands["best"]["G"]
 
 
@@ -441,3 +442,38 @@ def test_a_failed_grasp_is_not_found_again_where_the_robot_is_told_to_avoid():
     # a point off the bar changes nothing
     far = estimate(depth, K, masks, EstimatorConfig(), T_world_cam=T, avoid_world=[g1 + [0.0, 0.1, 0.0]])
     assert far["candidates"][0]["G"] == first["G"]
+
+
+def test_a_grasp_blocked_by_the_bin_wall_is_approached_tilted_about_the_jaw_axis():
+    from estimator.estimate import gripper_points, path_hits
+
+    rod = S.FlatRod(centre_xy=(-0.05, 0.01), yaw_rad=0.0, z_top_m=0.785)  # bar along x
+    depth, inst, lab, hole_of, hole_cls = S.render_rods([rod], K)
+    masks, _ = S.rod_masks([rod], inst, lab, hole_of, hole_cls)
+    T = np.array([[1.0, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.8], [0, 0, 0, 1]])
+    g = np.array(estimate(depth, K, masks, EstimatorConfig(), T_world_cam=T)["candidates"][0]
+                 ["G"]["position_world"])
+    # a wall 25 mm from G along the bar: straight down, the palm (6 cm deep) and its
+    # pre-grasp pose overhang it
+    box = [[-0.3, -0.3, 0.0], [float(g[0]) + 0.025, 0.3, 0.12]]
+    fixed = EstimatorConfig(bin_inner_box_m=box, reorient_deg=[])
+    tilted = EstimatorConfig(bin_inner_box_m=box)
+    G0 = estimate(depth, K, masks, fixed, T_world_cam=T)["candidates"][0]["G"]
+    G1 = estimate(depth, K, masks, tilted, T_world_cam=T)["candidates"][0]["G"]
+    assert G0["reorient_deg"] == 0.0 and np.allclose(G0["approach_world"], [0, 0, -1], atol=1e-6)
+    # the same G and jaw, the approach leaning 20 deg away from the wall (10 deg is not enough)
+    assert G1["position_world"] == G0["position_world"] and G1["jaw_axis_world"] == G0["jaw_axis_world"]
+    assert abs(G1["reorient_deg"]) == 20.0
+    assert np.isclose(G1["approach_world"][0], np.sin(np.radians(20)), atol=1e-4)
+    Ti = np.linalg.inv(T)
+
+    def hits(G, cfg):
+        a = Ti[:3, :3] @ np.asarray(G["approach_world"])
+        p = Ti[:3, :3] @ np.asarray(G["position_world"]) + Ti[:3, 3]
+        pts = gripper_points(p + G["insertion_m"] * a, a, Ti[:3, :3] @ np.asarray(G["jaw_axis_world"]),
+                             cfg.gripper.opening_m, cfg.gripper, cfg.pre_grasp_m)
+        return path_hits(pts, depth, K, cfg, T)
+
+    assert hits(G0, fixed) > 0 and hits(G1, tilted) == 0
+    with pytest.raises(ValueError, match="reorient_deg"):
+        EstimatorConfig(reorient_deg=[90.0])
