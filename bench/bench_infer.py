@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_infer.py [--checkpoint CKPT] [--arch resnet18_fpn]
         [--height 240 --width 320 --min-size 240 --max-size 320] [--runs 10] [--device cpu]
+        [--score-threshold 0.5]
 
 Without --checkpoint a randomly initialised network of --arch is timed (latency does
 not depend on the weights, but on the detections kept: random heads keep about
@@ -29,6 +30,8 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--batch", type=int, default=1, help="images per call")
     ap.add_argument("--device", default="cuda" if _cuda() else "cpu")
+    ap.add_argument("--score-threshold", type=float, default=0.0,
+                    help="drop detections under it before their masks are pasted (as infer.Predictor)")
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     ap.add_argument("--jit-optimize", choices=("auto", "on", "off"), default="auto",
                     help="TorchScript graph optimizer (auto: as infer.load, on for CUDA only)")
@@ -62,6 +65,9 @@ def main() -> None:
     p = meta["input"]
     eager = eager.to(args.device)
     scripted = _script(eager)
+    if args.score_threshold > 0:
+        for m in (eager, scripted):
+            m.model.roi_heads.score_thresh = args.score_threshold
     depths = [torch.from_numpy(d).to(args.device)
               for d in synthetic_depths(args.batch, args.height, args.width, p["p_min_m"], p["p_max_m"])]
 
@@ -95,7 +101,7 @@ def main() -> None:
     print(f"model {meta['model_config']['arch']} min/max size {meta['model_config']['min_size']}/"
           f"{meta['model_config']['max_size']}, input {args.height}x{args.width}, batch {args.batch}, "
           f"{ndet} detections/image, {dev}, torch {torch.__version__}, {args.runs} runs each, "
-          f"jit optimizer {'on' if optimize else 'off'}")
+          f"jit optimizer {'on' if optimize else 'off'}, score threshold {args.score_threshold}")
     print(f"eager       {1000 * e:8.1f} ms/image wall  {1000 * ec:8.1f} ms/image cpu (medians)")
     print(f"torchscript {1000 * s:8.1f} ms/image wall  {1000 * sc:8.1f} ms/image cpu (medians)")
     print(f"ratio torchscript/eager: wall {s / e:.3f}, cpu {sc / ec:.3f} (target <= 1.05)")

@@ -165,7 +165,7 @@ def model_masks(predictor, depth_m: np.ndarray, mask_threshold: float, min_score
     Categories are the bundle's (model.json); the function and region class of a
     category come from its name in the taxonomy when the bundle does not give them.
     """
-    det = predictor(depth_m)
+    det = predictor(depth_m, score_threshold=min_score)  # no masks pasted for the rest
     table = category_table()
     cats = {int(c["id"]): c for c in _categories_of(predictor)}
     out = []
@@ -191,7 +191,7 @@ def model_masks(predictor, depth_m: np.ndarray, mask_threshold: float, min_score
 
 def model_objects(predictor, depth_m: np.ndarray, mask_threshold: float, min_score: float) -> list[dict]:
     """Object (whole part) masks of an objects model."""
-    det = predictor(depth_m)
+    det = predictor(depth_m, score_threshold=min_score)
     return [
         {"mask": np.asarray(m) >= mask_threshold, "score": float(s), "part_id": None}
         for s, m in zip(det["scores"], det["masks"], strict=True)

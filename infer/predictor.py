@@ -70,19 +70,31 @@ class Predictor:
         images = [depth] if single else list(depth)
         out: list[dict] = []
         optimize = torch.jit.optimized_execution(self.jit_optimize) if self.kind == "torchscript" else _null()
-        with torch.inference_mode(), quiet_torchscript(), optimize:
-            for i in range(0, len(images), self.batch_size):
-                batch = [self._tensor(d) for d in images[i : i + self.batch_size]]
-                for det in self.module.predict_batch(batch):
-                    keep = det["scores"] >= score_threshold
-                    out.append(
-                        {
-                            "boxes": det["boxes"][keep].float().cpu().numpy(),
-                            "labels": det["labels"][keep].cpu().numpy().astype(np.int64),
-                            "scores": det["scores"][keep].float().cpu().numpy(),
-                            "masks": det["masks"][keep].float().cpu().numpy(),
-                        }
-                    )
+        # detections under the threshold are dropped before their masks are pasted at full
+        # resolution (most of a CPU frame's time with 200 detections): the same result as
+        # filtering afterwards, since NMS and the top-k keep only ever compare a box with
+        # higher-scoring ones. The model keeps score > thresh: the float32 just below the
+        # threshold makes that score >= threshold, as ``keep`` below
+        roi = self.module.model.roi_heads
+        floor = float(roi.score_thresh)
+        below = float(np.nextafter(np.float32(score_threshold), np.float32(-np.inf)))
+        roi.score_thresh = max(floor, below)
+        try:
+            with torch.inference_mode(), quiet_torchscript(), optimize:
+                for i in range(0, len(images), self.batch_size):
+                    batch = [self._tensor(d) for d in images[i : i + self.batch_size]]
+                    for det in self.module.predict_batch(batch):
+                        keep = det["scores"] >= score_threshold
+                        out.append(
+                            {
+                                "boxes": det["boxes"][keep].float().cpu().numpy(),
+                                "labels": det["labels"][keep].cpu().numpy().astype(np.int64),
+                                "scores": det["scores"][keep].float().cpu().numpy(),
+                                "masks": det["masks"][keep].float().cpu().numpy(),
+                            }
+                        )
+        finally:
+            roi.score_thresh = floor
         return out[0] if single else out
 
 

@@ -345,6 +345,23 @@ def test_predictor_batches_like_single_images(bundle):
     assert np.allclose(batch[1]["boxes"][keep], single["boxes"], atol=1e-2)
 
 
+def test_score_threshold_drops_detections_before_their_masks_and_changes_nothing_else(bundle, checkpoint):
+    import infer
+
+    for path in (bundle, checkpoint):
+        p = infer.load(path)
+        floor = float(p.module.model.roi_heads.score_thresh)
+        depth = _scene(7)[0]
+        every = p(depth)
+        th = float(np.median(every["scores"]))  # half of them above
+        kept = p(depth, score_threshold=th)
+        keep = every["scores"] >= th
+        assert 0 < len(kept["scores"]) < len(every["scores"]) and len(kept["scores"]) == keep.sum()
+        for k in ("boxes", "labels", "scores", "masks"):
+            assert np.allclose(every[k][keep], kept[k], atol=1e-5), k
+        assert float(p.module.model.roi_heads.score_thresh) == floor  # restored for the next call
+
+
 def test_objects_checkpoint_gets_object_categories_and_bad_family_is_user_error():
     from funcbin.errors import UserError
     from infer.build import meta_of
