@@ -84,6 +84,10 @@ class TrialsConfig:
     # lift the wrist weighs as more than the part): it backs out, re-images the pile and
     # takes the best candidate it has not tried
     retries: int = 0
+    # once the part is lifted clear, the fixed camera images it in the grip and the method
+    # measures A again (assembly.trial.run_trial's look): A carried as measured, not as
+    # predicted from the image before the grasp
+    second_look: bool = False
 
     def __post_init__(self):
         if self.trials_per_rod < 1:

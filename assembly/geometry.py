@@ -77,3 +77,28 @@ def angle_between(a, b, undirected: bool = False) -> float:
     if undirected:
         c = abs(c)
     return float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def box_depth(K, T_world_cam, width: int, height: int, boxes) -> np.ndarray:
+    """(height, width) float64 depth along the camera axis of the nearest of ``boxes``
+    (``[(T_world_box (4, 4), half_extents (3,))]``, oriented boxes, metres) seen by a pinhole
+    camera ``K`` (3, 3) at ``T_world_cam`` (4, 4, OpenCV: z forward); inf where none is hit."""
+    K = np.asarray(K, dtype=np.float64)
+    u = (np.arange(width, dtype=np.float64) + 0.5 - K[0, 2]) / K[0, 0]
+    v = (np.arange(height, dtype=np.float64) + 0.5 - K[1, 2]) / K[1, 1]
+    rays = np.stack(np.broadcast_arrays(u[None, :], v[:, None], 1.0), axis=-1).reshape(-1, 3)  # z = 1
+    T_wc = np.asarray(T_world_cam, dtype=np.float64)
+    out = np.full(len(rays), np.inf)
+    for T_wb, half in boxes:
+        T_bc = np.linalg.inv(np.asarray(T_wb, dtype=np.float64)) @ T_wc  # camera -> box
+        o = T_bc[:3, 3]
+        d = rays @ T_bc[:3, :3].T
+        h = np.asarray(half, dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / d
+            t1, t2 = (-h - o) * inv, (h - o) * inv
+        near = np.nanmax(np.minimum(t1, t2), axis=1)
+        far = np.nanmin(np.maximum(t1, t2), axis=1)
+        hit = (near <= far) & (near > 0)
+        out[hit] = np.minimum(out[hit], near[hit])  # t along a z = 1 ray is the depth
+    return out.reshape(height, width)

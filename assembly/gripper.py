@@ -150,6 +150,19 @@ class Gripper:
             float(self.pb.getJointState(self.body, j, physicsClientId=self.cid)[1]) for j in (0, 1)
         )
 
+    def boxes(self) -> list[tuple[np.ndarray, list[float]]]:
+        """The palm and both pads as ``(T_world_box (4, 4), half extents (3,))``, as they are now
+        (what occludes a camera's view of the part held)."""
+        c = self.cfg
+        T_palm = self.pose() @ pose_to_matrix([0.0, 0.0, -(c.pad_length_m + c.palm_size_m[2] / 2.0)],
+                                              [0, 0, 0, 1])
+        out = [(T_palm, [s / 2.0 for s in c.palm_size_m])]
+        half = [c.pad_thickness_m / 2, c.pad_width_m / 2, c.pad_length_m / 2]
+        for j in (0, 1):
+            st = self.pb.getLinkState(self.body, j, computeForwardKinematics=True, physicsClientId=self.cid)
+            out.append((pose_to_matrix(st[4], st[5]), half))
+        return out
+
     # --- base ----------------------------------------------------------------------
     def command(self, T_world_tcp: np.ndarray) -> None:
         """Set the arm's target TCP pose (the constraint pulls the base there, bounded)."""

@@ -16,7 +16,7 @@ CSV_FIELDS = ("rod", "trial", "method", "scene", "frame", "parts", "estimate_par
               "reason", "grasped_part", "target_part", "target_hole", "hole_depth_m",
               "hole_offset_m", "hole_tilt_deg", "hover_offset_m", "hover_tilt_deg", "sim_time_s",
               *(f"grip_{ph}_{u}" for ph in GRIP_PHASES for u in ("mm", "deg")),
-              "a_est_mm", "a_hover_mm", "attempts", "reasons", "detail", "note")
+              "a_est_mm", "a_hover_mm", "look_mm", "attempts", "reasons", "detail", "note")
 
 METHOD_TITLES = {
     "baseline": "Without function (object recognition + Graspability + hole detection)",

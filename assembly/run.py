@@ -199,7 +199,8 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
             if attempt and c is None:
                 break  # nothing new to try: the last failure stands
             cand, why = c, w
-            res = run_trial(a_scene, cand, cfg.trial, cid=_client(cfg), snapshots=job.snapshot)
+            res = run_trial(a_scene, cand, cfg.trial, cid=_client(cfg), snapshots=job.snapshot,
+                            look=_looker(cfg, source, part, renderer, est_cfg) if cfg.second_look else None)
             reasons.append(res.reason or "success")
             if res.success or res.pile_after is None or res.tried_g is None:
                 break
@@ -208,6 +209,39 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
                      "reasons": ";".join(reasons)})
         images.update({f"{method}/{n}": im for n, im in res.images.items()})
     return rows, images
+
+
+def _looker(cfg: TrialsConfig, source: Source, part, renderer, est_cfg):
+    """The second look for ``run_trial``: the cell's camera images the part held above the
+    bin (rendered alone at its pose in the grip, the gripper's palm and pads in front of
+    it), masks come from the same source as the pile's, and the method measures its action
+    points there (``estimator.estimate.action_points``)."""
+    from assembly import piles
+    from assembly.geometry import box_depth
+    from estimator.estimate import action_points
+
+    def look(pid, T_world_part, boxes, a_expected):
+        maps = piles.render(renderer, {int(pid): T_world_part}, cfg.camera)
+        occlude(maps, box_depth(maps["K"], maps["T_world_cam"], cfg.camera.width, cfg.camera.height, boxes))
+        masks, objects = _masks_of(cfg, source, maps, part)
+        try:
+            return action_points(maps["depth_m"], maps["K"], masks, est_cfg, maps["T_world_cam"], objects=objects)
+        except UserError:
+            return []
+
+    return look
+
+
+def occlude(maps: dict, front_m: np.ndarray) -> dict:
+    """Put an occluder of depth ``front_m`` (H, W; inf where none) in front of a rendered
+    frame's ``maps`` in place: where it is nearer, depth is its depth and every label map 0."""
+    d = maps["depth_m"]
+    near = np.isfinite(front_m) & ((d <= 0) | (front_m < d))
+    d[near] = front_m[near].astype(d.dtype)
+    for k in ("instance", "region", "hole", "hole_region"):
+        if maps.get(k) is not None:
+            maps[k][near] = 0
+    return maps
 
 
 def _masks_of(cfg: TrialsConfig, source: Source, maps: dict, part):

@@ -121,6 +121,9 @@ class TrialConfig:
     search_speed_m_s: float = 0.01
     search_time_s: float = 4.0
     retreat_settle_s: float = 0.5  # after backing out of a failed grasp, the pile settles this long
+    # the second look (run_trial's ``look``): a hole measured within this of where the robot
+    # expects A on the part it holds is taken as A
+    look_radius_m: float = 0.03
     # the wrist weighs the load during the hold (a wrist force sensor, e.g. Robotiq FT 300:
     # 0.1 N noise): more than this many times the part's weight (known from its model) is
     # another part hanging on it; the robot puts it back, backs out and tries again.
@@ -178,6 +181,7 @@ class TrialResult:
     # of every part as it then lies (the caller re-images it for another attempt); else None
     pile_after: dict | None = field(default=None, repr=False)
     tried_g: list | None = None  # G's world position (3,) of this attempt
+    look_mm: float | None = None  # the second look: A measured on the held part from A expected
     images: dict = field(default_factory=dict, repr=False)  # name -> (H, W, 3) uint8
 
     def row(self) -> dict:
@@ -195,6 +199,7 @@ class TrialResult:
             **{f"grip_{ph}_{u}": (None if ph not in self.grip else r(self.grip[ph][i], 2))
                for ph in GRIP_PHASES for i, u in enumerate(("mm", "deg"))},
             "a_est_mm": r(self.a_est_mm, 2), "a_hover_mm": r(self.a_hover_mm, 2),
+            "look_mm": r(self.look_mm, 2),
         }
 
 
@@ -368,17 +373,25 @@ class _Trial:
 
 
 def run_trial(scene: TrialScene, estimate: dict | None, cfg: TrialConfig, *,
-              cid: int | None = None, snapshots: bool = False) -> TrialResult:
+              cid: int | None = None, snapshots: bool = False, look=None) -> TrialResult:
     """Play one trial; ``estimate`` is a candidate ``{"G": {...}, "A": {...}}`` (CONTRACTS.md
     estimate JSON: G position_world, approach_world, jaw_axis_world, opening_m; A
-    position_world) or None. ``cid``: a pybullet client to reuse (it is reset)."""
+    position_world) or None. ``cid``: a pybullet client to reuse (it is reset).
+
+    ``look``: the second look, or None. Once the part is lifted clear, the robot holds it
+    still and the cell's camera images it: ``look(part id, T_world_part (4, 4), gripper
+    boxes [(T_world_box, half extents)], A expected (3,))`` renders that view (the part as
+    it now lies in the grip, the gripper in front of it) and returns the action points the
+    method measures there, ``[{"position_world", "normal_world"}]``; the one nearest the
+    expected A (within ``cfg.look_radius_m``) becomes A, and its normal the axis the carry
+    turns straight up."""
     own = cid is None
     if own:
         cid = world.new_client(cfg.timestep_s, cfg.solver_iterations)
     try:
         t = _Trial(cid, scene, cfg, snapshots)
         t.images = {}
-        res = _play(t, estimate)
+        res = _play(t, estimate, look)
         res.sim_time_s = t.steps * cfg.timestep_s
         res.images = t.images
         return res
@@ -389,7 +402,7 @@ def run_trial(scene: TrialScene, estimate: dict | None, cfg: TrialConfig, *,
             pb.disconnect(cid)
 
 
-def _play(t: _Trial, estimate: dict | None) -> TrialResult:
+def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
     cfg, gcfg = t.cfg, t.cfg.gripper
     dt = cfg.timestep_s
     t.step(int(round(cfg.settle_s / dt)))
@@ -398,7 +411,8 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     G = estimate["G"]
     g_pos = np.asarray(G["position_world"], dtype=np.float64)
     approach = unit(G.get("approach_world", [0.0, 0.0, -1.0]))
-    if approach[2] > 0:  # an outward surface normal: the gripper moves against it
+    flipped = bool(approach[2] > 0)
+    if flipped:  # an outward surface normal: the gripper moves against it
         approach = -approach
     jaw = G.get("jaw_axis_world")
     if jaw is None:
@@ -534,8 +548,29 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
         return res
     t.drop_others(pid)  # the pile has had its say; carrying and inserting involve the part only
 
+    # the direction in the TCP frame that the carry turns straight down: the approach, or
+    # for a grasp approached tilted about the jaw axis from the face normal (the estimate's
+    # reorient_deg, to clear a bin wall) the face normal, so the hole's axis ends upright
+    down_tcp = np.array([0.0, 0.0, 1.0])
+    tilt = math.radians(float(G.get("reorient_deg") or 0.0))
+    if tilt and not flipped:
+        down_tcp = R.T @ Rotation.from_rotvec(-tilt * R[:, 0]).apply(approach)
+    # --- second look: the held part imaged above the bin, A (and its axis) measured again ---
+    if look is not None:
+        T_look = g.pose()
+        a_pred = transform_points(T_look, A_grip)
+        seen = [(np.asarray(p["position_world"], dtype=np.float64), np.asarray(p["normal_world"], dtype=np.float64))
+                for p in look(pid, t.part_pose(pid), g.boxes(), a_pred)]
+        near = [(float(np.linalg.norm(p - a_pred)), p, n) for p, n in seen]
+        near = [x for x in near if x[0] <= cfg.look_radius_m]
+        if near:
+            dist, p, n = min(near, key=lambda x: x[0])
+            res.look_mm = 1000.0 * dist
+            A_grip = transform_points(np.linalg.inv(T_look), p)
+            down_tcp = -(T_look[:3, :3].T @ unit(n))
+
     # --- carry A over the shaft, gripper turned straight down ----------------------------
-    R_down = downward_frame(T_g0[:3, :3])
+    R_down = downward_frame(T_g0[:3, :3]) @ _turn_onto(down_tcp, np.array([0.0, 0.0, 1.0]))
     # the heading about the vertical: the part's body (from A towards the TCP) pointing away
     # from the bin, so a long rod held by its bar does not lie back over the bin wall
     d = -(R_down @ A_grip)[:2]
@@ -623,6 +658,17 @@ def _play(t: _Trial, estimate: dict | None) -> TrialResult:
     if res.reason == "missed_shaft":
         res.detail = _grip_words(res)
     return res
+
+
+def _turn_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(3, 3) the least rotation taking unit direction ``a`` (3,) onto ``b`` (3,)."""
+    a, b = unit(a), unit(b)
+    axis = np.cross(a, b)
+    s, c = float(np.linalg.norm(axis)), float(a @ b)
+    if s < 1e-9:
+        return np.eye(3) if c > 0 else Rotation.from_rotvec(np.pi * unit(np.cross(a, [1.0, 0, 0]) if abs(a[0]) < 0.9
+                                                                        else np.cross(a, [0, 1.0, 0]))).as_matrix()
+    return Rotation.from_rotvec(axis / s * math.atan2(s, c)).as_matrix()
 
 
 def _retreat(t: _Trial, res: TrialResult, T_pre: np.ndarray, gap_m: float) -> TrialResult:

@@ -201,3 +201,66 @@ def test_a_hole_landing_on_the_shafts_rim_is_found_by_the_force_controlled_spira
     res = run_trial(scene, est, TrialConfig())  # contact sensed, light push, spiral out
     assert res.success, res
     assert res.hole_tilt_deg < 10.0
+
+
+def test_a_grasp_approached_tilted_about_the_jaw_is_carried_with_the_hole_upright(rod):
+    """The estimator tilts a blocked approach about the jaw axis (G.reorient_deg); the robot
+    that knows it turns the face, not the tilted approach, straight down for the carry: the
+    hole stays level and goes over the shaft. Turning the approach down tilts it 25 deg."""
+    part, scene, T, top = rod
+    x_bar, _, a_world = _bar_and_ring(part, T)
+    est = _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], a_world)
+    t = np.radians(25.0)
+    # -z turned +25 deg about the jaw (+y, right-handed): the approach leans towards -x
+    est["G"]["approach_world"] = [-np.sin(t), 0.0, -np.cos(t)]
+    est["G"]["insertion_m"] = 0.005  # the tilted pads' corners stay off the floor
+    res = run_trial(scene, est, TrialConfig())
+    assert res.reason == "missed_shaft" and res.hover_tilt_deg > 20.0, res
+    est["G"]["reorient_deg"] = 25.0
+    res = run_trial(scene, est, TrialConfig())
+    assert res.success, res
+    assert res.hover_tilt_deg < 3.0
+
+
+def test_the_second_look_measures_A_on_the_held_part_and_corrects_a_wrong_estimate(rod):
+    """An estimate whose A is 8 mm off the hole misses the shaft; with the second look the
+    camera images the lifted part (the gripper in front of it), the method measures the
+    hole again, and the part goes over. Through the palm the hole is not seen: A stays."""
+    from assembly import run as R
+    from assembly.config import TrialsConfig
+    from datagen.render import Renderer
+    from datagen.scene import bin_boxes
+
+    part, scene, T, top = rod
+    x_bar, _, a_world = _bar_and_ring(part, T)
+    est = _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], a_world + [0.0, 0.008, 0.0])
+    res = run_trial(scene, est, TrialConfig())
+    assert res.reason == "missed_shaft" and res.a_hover_mm > 6.0
+    tcfg = TrialsConfig(methods=["fc_or", "baseline"])
+    b = tcfg.pile
+    renderer = Renderer(part, bin_boxes(b.inner_size_m, b.wall_height_m, b.wall_thickness_m))
+    for method in tcfg.methods:
+        look = R._looker(tcfg, R.Source(), part, renderer, R._estimator_cfg(tcfg, method))
+        res = run_trial(scene, est, TrialConfig(), look=look)
+        assert res.success, (method, res)
+        assert 8.0 < res.look_mm < 12.0 and res.a_hover_mm < 2.0  # 8 mm across, A on the top face
+
+    def blind(pid, T_part, boxes, a):  # a palm 1 m wide in front of everything
+        big = [(boxes[0][0], [0.5, 0.5, boxes[0][1][2]])]
+        return look(pid, T_part, big, a)
+
+    res = run_trial(scene, est, TrialConfig(), look=blind)
+    assert res.reason == "missed_shaft" and res.look_mm is None
+
+
+def test_box_depth_is_the_nearest_face_along_the_camera_axis():
+    from assembly.geometry import box_depth
+
+    K = np.array([[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]])
+    T_cam = np.diag([1.0, -1.0, -1.0, 1.0])
+    T_cam[2, 3] = 1.0  # 1 m above the origin, looking down
+    box = np.eye(4)
+    box[:3, 3] = [0.0, 0.0, 0.3]  # a 10 cm cube: top face 0.35 m above the floor
+    d = box_depth(K, T_cam, 64, 48, [(box, [0.05, 0.05, 0.05])])
+    assert d[24, 32] == pytest.approx(0.65) and np.isinf(d[0, 0])
+    assert np.isfinite(d).sum() == pytest.approx((100 * 0.1 / 0.65) ** 2, rel=0.15)  # the top face, in pixels

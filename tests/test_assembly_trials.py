@@ -14,6 +14,7 @@ methods: [fc, baseline]
 snapshots: 1
 workers: 1
 retries: 2
+second_look: true
 cache_dir: {cache}
 pile: {{parts_min: 3, parts_max: 3}}
 camera: {{width: 320, height: 240, fx_px: 290.0, height_m: 0.75}}
