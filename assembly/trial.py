@@ -116,10 +116,10 @@ class TrialConfig:
     # senses contact_force_n, spiralling out; null: lower by position, stop where blocked
     insert_force_n: float | None = 5.0
     contact_force_n: float = 2.0
-    search_radius_m: float = 0.006
+    search_radius_m: float = 0.008
     search_pitch_m: float = 0.0015
-    search_speed_m_s: float = 0.01
-    search_time_s: float = 4.0
+    search_speed_m_s: float = 0.02  # (round 4: 1 cm/s for at most 4 s reached only 4.4 mm)
+    search_time_s: float = 8.0
     retreat_settle_s: float = 0.5  # after backing out of a failed grasp, the pile settles this long
     # the second look (run_trial's ``look``): a hole measured within this of where the robot
     # expects A on the part it holds is taken as A

@@ -206,7 +206,7 @@ def test_a_hole_landing_on_the_shafts_rim_is_found_by_the_force_controlled_spira
 def test_a_grasp_approached_tilted_about_the_jaw_is_carried_with_the_hole_upright(rod):
     """The estimator tilts a blocked approach about the jaw axis (G.reorient_deg); the robot
     that knows it turns the face, not the tilted approach, straight down for the carry: the
-    hole stays level and goes over the shaft. Turning the approach down tilts it 25 deg."""
+    hole stays level and goes over the shaft. Turning the approach down tilts it 25 deg at hover."""
     part, scene, T, top = rod
     x_bar, _, a_world = _bar_and_ring(part, T)
     est = _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], a_world)
@@ -215,7 +215,7 @@ def test_a_grasp_approached_tilted_about_the_jaw_is_carried_with_the_hole_uprigh
     est["G"]["approach_world"] = [-np.sin(t), 0.0, -np.cos(t)]
     est["G"]["insertion_m"] = 0.005  # the tilted pads' corners stay off the floor
     res = run_trial(scene, est, TrialConfig())
-    assert res.reason == "missed_shaft" and res.hover_tilt_deg > 20.0, res
+    assert res.hover_tilt_deg > 20.0, res  # (the 5 N spiral may still push such a ring on)
     est["G"]["reorient_deg"] = 25.0
     res = run_trial(scene, est, TrialConfig())
     assert res.success, res
@@ -223,7 +223,7 @@ def test_a_grasp_approached_tilted_about_the_jaw_is_carried_with_the_hole_uprigh
 
 
 def test_the_second_look_measures_A_on_the_held_part_and_corrects_a_wrong_estimate(rod):
-    """An estimate whose A is 8 mm off the hole misses the shaft; with the second look the
+    """An estimate whose A is 12 mm off the hole misses the shaft (the spiral reaches 8 mm); with the second look the
     camera images the lifted part (the gripper in front of it), the method measures the
     hole again, and the part goes over. Through the palm the hole is not seen: A stays."""
     from assembly import run as R
@@ -233,9 +233,9 @@ def test_the_second_look_measures_A_on_the_held_part_and_corrects_a_wrong_estima
 
     part, scene, T, top = rod
     x_bar, _, a_world = _bar_and_ring(part, T)
-    est = _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], a_world + [0.0, 0.008, 0.0])
+    est = _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], a_world + [0.0, 0.012, 0.0])
     res = run_trial(scene, est, TrialConfig())
-    assert res.reason == "missed_shaft" and res.a_hover_mm > 6.0
+    assert res.reason == "missed_shaft" and res.a_hover_mm > 10.0
     tcfg = TrialsConfig(methods=["fc_or", "baseline"])
     b = tcfg.pile
     renderer = Renderer(part, bin_boxes(b.inner_size_m, b.wall_height_m, b.wall_thickness_m))
@@ -243,7 +243,7 @@ def test_the_second_look_measures_A_on_the_held_part_and_corrects_a_wrong_estima
         look = R._looker(tcfg, R.Source(), part, renderer, R._estimator_cfg(tcfg, method))
         res = run_trial(scene, est, TrialConfig(), look=look)
         assert res.success, (method, res)
-        assert 8.0 < res.look_mm < 12.0 and res.a_hover_mm < 2.0  # 8 mm across, A on the top face
+        assert 12.0 < res.look_mm < 15.0 and res.a_hover_mm < 2.0  # 12 mm across, A on the top face
 
     def blind(pid, T_part, boxes, a):  # a palm 1 m wide in front of everything
         big = [(boxes[0][0], [0.5, 0.5, boxes[0][1][2]])]

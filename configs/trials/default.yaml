@@ -8,6 +8,7 @@ estimator: null          # estimator YAML; null = its defaults (paper weights)
 snapshots: 4
 workers: 2
 retries: 2               # after a failure the robot notices in the bin: back out, re-image, try the best untried candidate
+second_look: true        # the camera images the lifted part in the grip; A (and its axis) measured again
 pile:
   parts_min: 6
   parts_max: 10
