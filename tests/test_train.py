@@ -91,6 +91,24 @@ def test_normals_channels_of_a_plane():
     assert float(n[0, 5, 5]) == 0.0 and float(n[1, 5, 6]) == 0.5
 
 
+def test_normals_of_a_training_window_are_those_of_its_frame(syn):
+    # inference computes normals on whole frames: a crop window must give the same, not
+    # normals as if the window were a frame of its own (focal length = window width)
+    from funcbin.depth import read_depth_png
+
+    split = open_split(syn, "functions", "train")
+    aug = AugConfig(hflip=0, vflip=0, rot90=0, crop=[48, 64])
+    ds = DepthCocoDataset(split, channels="normals", aug=aug, seed=0)
+    image, _ = ds[0]
+    depth = read_depth_png(split.root / split.coco.imgs[ds.ids[0]]["file_name"], "")
+    whole = encode(torch.from_numpy(depth), split.p_min_m, split.p_max_m, "normals")
+    (y0, x0), = [(i, j) for i in range(depth.shape[0] - 47) for j in range(depth.shape[1] - 63)
+                 if torch.equal(whole[0, i:i + 48, j:j + 64], image[0])]
+    inner = (slice(None), slice(1, -1), slice(1, -1))  # central differences need both neighbours
+    assert not torch.allclose(image[1:], torch.full_like(image[1:], 0.5))  # the window holds slopes
+    assert torch.allclose(image[inner], whole[:, y0:y0 + 48, x0:x0 + 64][inner], atol=1e-6)
+
+
 # ---------------------------------------------------------------- dataset
 
 
@@ -180,11 +198,14 @@ def test_crop_on_parts_keeps_the_window_on_the_pile():
     depth = np.full((96, 128), 0.8, np.float32)
     masks = np.zeros((2, 96, 128), np.uint8)
     masks[0, 4:20, 100:120] = 1  # a small part near the top-right corner
-    on_parts = AugConfig(hflip=0, vflip=0, rot90=0, crop=[48, 64], crop_on="parts")
+    on_parts = AugConfig(hflip=0, vflip=0, rot90=0, crop=[48, 64], crop_on_parts=1.0)
     anywhere = AugConfig(hflip=0, vflip=0, rot90=0, crop=[48, 64])
     whole = [bool(augment(depth, masks, c, np.random.default_rng(s))[1][0].sum() == 320)
              for c in (on_parts, anywhere) for s in range(32)]
     assert all(whole[:32]) and not all(whole[32:])  # it fits the window: always all of it
+    half = AugConfig(hflip=0, vflip=0, rot90=0, crop=[48, 64], crop_on_parts=0.5)
+    whole = [bool(augment(depth, masks, half, np.random.default_rng(s))[1][0].sum() == 320) for s in range(64)]
+    assert 0.5 < np.mean(whole) < 1.0  # on the pile half the time, anywhere otherwise
     # parts spread wider than the window: it stays within their span (rows 4..79, cols 0..119)
     masks[1, 60:80, 0:12] = 1
     starts = set()
@@ -195,8 +216,8 @@ def test_crop_on_parts_keeps_the_window_on_the_pile():
         assert 4 <= y0 <= 80 - 48 and 0 <= x0 <= 120 - 64
         starts.add((y0, x0))
     assert len(starts) > 8  # and moves within it
-    with pytest.raises(ValueError, match="crop_on"):
-        AugConfig(crop_on="pile")
+    with pytest.raises(ValueError, match="crop_on_parts"):
+        AugConfig(crop_on_parts=1.5)
 
 
 def test_crop_needs_native_scale_training_and_the_model_keeps_crop_size():

@@ -39,17 +39,16 @@ class AugConfig:
     # [height, width] px: train on a random window of the frame at its own resolution
     # (with model.resize_train: false); parts cut to under CROP_MIN_PX pixels are dropped
     crop: list[int] | None = None
-    # where the window may lie: "frame" = anywhere in the frame; "parts" = so that it covers
-    # as much of the box around all the frame's parts as it can (the pile fills the middle of
-    # the frame: a window anywhere holds ~60 % of its regions, one on the pile ~95 %)
-    crop_on: str = "frame"
+    # probability that the window is placed to cover as much of the box around all the
+    # frame's parts as it can, else anywhere in the frame (the pile fills the middle of the
+    # frame: a window anywhere holds ~60 % of its regions, one on the pile ~95 %; only on
+    # the pile, the network never sees the frame's borders and calls them bars)
+    crop_on_parts: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.crop_on not in ("frame", "parts"):
-            raise ValueError("data.aug.crop_on: 'frame' or 'parts'")
         if self.crop is not None and (len(self.crop) != 2 or any(int(c) < 32 for c in self.crop)):
             raise ValueError("data.aug.crop: give [height, width] in pixels, each >= 32, or null")
-        for k in ("hflip", "vflip", "rot90", "dropout"):
+        for k in ("hflip", "vflip", "rot90", "dropout", "crop_on_parts"):
             if not 0.0 <= getattr(self, k) <= 1.0:
                 raise ValueError(f"data.aug.{k}: must be in [0, 1]")
         if self.depth_noise_m < 0:
@@ -179,7 +178,7 @@ def augment(depth_m: np.ndarray, masks: np.ndarray, cfg: AugConfig, rng: np.rand
     at = rng.random(2)
     if cfg.crop is not None:
         (h, w), (ch, cw) = depth_m.shape, (min(int(c), d) for c, d in zip(cfg.crop, depth_m.shape, strict=True))
-        if cfg.crop_on == "parts" and masks.any():
+        if u[3] < cfg.crop_on_parts and masks.any():
             y0, x0 = (_window_on(m, at_k, c, d) for m, at_k, c, d in
                       ((masks.any(axis=(0, 2)), at[0], ch, h), (masks.any(axis=(0, 1)), at[1], cw, w)))
         else:
@@ -271,13 +270,19 @@ class DepthCocoDataset:
 
         image_id = self.ids[i % len(self.ids)]
         depth_m, masks, anns = self.load(image_id)
+        # normals take the whole frame's width as focal length (what inference sees), also
+        # in a crop window; a scale jitter scales it with the image
+        frame = depth_m.shape
+        focal_px = float(frame[1])
         labels = np.array([a["category_id"] for a in anns], np.int64)
         if self.aug is not None:
             rng = np.random.default_rng([self.seed, self.epoch, image_id, i // len(self.ids)])
             depth_m, masks = augment(depth_m, masks, self.aug, rng)
+            cut = [min(int(c), d) for c, d in zip(self.aug.crop, frame, strict=True)] if self.aug.crop else frame
+            focal_px *= max(depth_m.shape) / max(cut)
         keep = masks.any(axis=(1, 2))
         masks, labels = masks[keep], labels[keep]
-        image = encode(torch.from_numpy(depth_m), self.split.p_min_m, self.split.p_max_m, self.channels)
+        image = encode(torch.from_numpy(depth_m), self.split.p_min_m, self.split.p_max_m, self.channels, focal_px)
         target = {
             "boxes": torch.from_numpy(_boxes_from_masks(masks)).reshape(-1, 4),
             "labels": torch.from_numpy(labels),

@@ -28,12 +28,13 @@ def encode_u8(depth_m: Tensor, p_min_m: float, p_max_m: float) -> Tensor:
     return torch.where(valid, v, torch.zeros_like(v)).to(torch.float32)
 
 
-def normals_xy(depth_m: Tensor) -> Tensor:
+def normals_xy(depth_m: Tensor, focal_px: float = 0.0) -> Tensor:
     """Surface normals' (x, y) in the camera frame from depth alone, (2, H, W) in [-1, 1].
 
     Without intrinsics the focal length is taken as the image width in pixels (a
     ~53 deg horizontal field of view, near a 640 x 480 structured-light sensor), so
-    dz/dx = dz/du * f / z. Pixels whose central difference touches a missing
+    dz/dx = dz/du * f / z. ``focal_px`` > 0 gives f: a crop window of a frame must pass
+    the whole frame's width, or its normals would differ from the frame's own. Pixels whose central difference touches a missing
     measurement get the normal facing the camera, (0, 0).
     """
     d = depth_m.to(torch.float32)
@@ -46,7 +47,7 @@ def normals_xy(depth_m: Tensor) -> Tensor:
     dzdu = (zp[1 : h + 1, 2 : w + 2] - zp[1 : h + 1, 0:w]) * 0.5
     dzdv = (zp[2 : h + 2, 1 : w + 1] - zp[0:h, 1 : w + 1]) * 0.5
     ok = valid * vp[1 : h + 1, 2 : w + 2] * vp[1 : h + 1, 0:w] * vp[2 : h + 2, 1 : w + 1] * vp[0:h, 1 : w + 1]
-    f = float(w)
+    f = float(w) if focal_px <= 0 else focal_px
     safe_z = torch.where(ok > 0, z, torch.ones_like(z))
     gx = dzdu * f / safe_z
     gy = dzdv * f / safe_z
@@ -56,7 +57,9 @@ def normals_xy(depth_m: Tensor) -> Tensor:
     return torch.stack([nx, ny], dim=0)
 
 
-def encode(depth_m: Tensor, p_min_m: float, p_max_m: float, channels: str = "depth3") -> Tensor:
+def encode(
+    depth_m: Tensor, p_min_m: float, p_max_m: float, channels: str = "depth3", focal_px: float = 0.0
+) -> Tensor:
     """Depth (H, W) float metres -> network input (3, H, W) float32 in [0, 1].
 
     ``channels``: ``"depth3"`` (eq. 1 depth in all three channels) or ``"normals"``
@@ -66,6 +69,6 @@ def encode(depth_m: Tensor, p_min_m: float, p_max_m: float, channels: str = "dep
     if channels == "depth3":
         return torch.stack([x, x, x], dim=0)
     if channels == "normals":
-        n = normals_xy(depth_m) * 0.5 + 0.5
+        n = normals_xy(depth_m, focal_px) * 0.5 + 0.5
         return torch.cat([x[None], n], dim=0)
     raise ValueError("channels must be 'depth3' or 'normals'")

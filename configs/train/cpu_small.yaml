@@ -1,7 +1,7 @@
 # Sized for 2 CPU cores: resnet18-FPN (lite heads) trained from scratch (GroupNorm) on
 # random 240 x 320 windows of the 640 x 480 frames at their own resolution (the holes and
-# rings are a few pixels wide: halving the image lost them), placed on the pile, with
-# surface normals beside depth; evaluated on whole frames.
+# rings are a few pixels wide: halving the image lost them), half of them placed on the
+# pile; evaluated on whole frames.
 # `make train` on `make dataset`'s default: about 30 minutes (docs/train.md, "Measured").
 seed: 0
 epochs: 3
@@ -21,11 +21,11 @@ model:
   box_detections_per_img: 200   # a 15-rod pile has up to 75 function regions
 data:
   task: functions
-  channels: normals      # eq. 1 depth + surface normal x, y
+  channels: depth3
   batch_size: 2
   workers: 1
   max_val_images: 32
-  aug: {crop: [240, 320], crop_on: parts, hflip: 0.5, vflip: 0.5, rot90: 0.5, depth_noise_m: 0.0005, dropout: 0.002, scale_jitter: 0.0}
+  aug: {crop: [240, 320], crop_on_parts: 0.5, hflip: 0.5, vflip: 0.5, rot90: 0.5, depth_noise_m: 0.0005, dropout: 0.002, scale_jitter: 0.0}
 optim:
   name: adamw
   lr: 0.001
