@@ -111,24 +111,15 @@ def _merge(a: dict, b: dict) -> dict:
 
 def model_masks(predictor, depth_m: np.ndarray, est_cfg) -> list[dict]:
     """Detections of a function model -> the estimator's mask dicts (no part ids)."""
-    det = predictor(depth_m)
-    out = []
-    for lab, score, m in zip(det["labels"], det["scores"], det["masks"], strict=True):
-        if float(score) < est_cfg.min_score:
-            continue
-        c = predictor.category(int(lab))
-        out.append({"category": c["name"], "function": c.get("function", c.get("supercategory")),
-                    "region_class": c.get("region_class"),
-                    "mask": np.asarray(m).reshape(depth_m.shape) >= est_cfg.mask_threshold,
-                    "score": float(score), "part_id": None})
-    return out
+    from estimator.sources import model_masks as masks_of
+
+    return masks_of(predictor, depth_m, est_cfg.mask_threshold, est_cfg.min_score)
 
 
 def model_objects(predictor, depth_m: np.ndarray, est_cfg) -> list[dict]:
-    det = predictor(depth_m)
-    return [{"mask": np.asarray(m).reshape(depth_m.shape) >= est_cfg.mask_threshold,
-             "score": float(s), "part_id": None}
-            for s, m in zip(det["scores"], det["masks"], strict=True) if float(s) >= est_cfg.min_score]
+    from estimator.sources import model_objects as objects_of
+
+    return objects_of(predictor, depth_m, est_cfg.mask_threshold, est_cfg.min_score)
 
 
 def _scene_of(cfg: TrialsConfig, job: Job, part, obj, renderer) -> tuple[dict, dict, dict]:

@@ -117,16 +117,15 @@ def test_model_detections_become_estimator_masks():
 
     cats = categories("connecting_rod")
 
-    class Fake:
-        def __call__(self, depth):
-            m = np.zeros((2, 1, 4, 5), np.float32)
-            m[0, 0, 1:3, 1:4] = 0.9
-            m[1, 0, 0, 0] = 0.9
+    class Fake:  # what infer.load returns: categories, __call__ -> masks (N, H, W)
+        categories = cats
+
+        def __call__(self, depth, score_threshold=0.0):
+            m = np.zeros((2, 4, 5), np.float32)
+            m[0, 1:3, 1:4] = 0.9
+            m[1, 0, 0] = 0.9
             return {"labels": np.array([1, 4]), "scores": np.array([0.9, 0.2]), "masks": m,
                     "boxes": np.zeros((2, 4))}
-
-        def category(self, label):
-            return next(c for c in cats if c["id"] == label)
 
     out = model_masks(Fake(), np.ones((4, 5), np.float32), EstimatorConfig())
     assert len(out) == 1  # the 0.2 detection is under min_score
