@@ -34,8 +34,9 @@ def normals_xy(depth_m: Tensor, focal_px: float = 0.0) -> Tensor:
     Without intrinsics the focal length is taken as the image width in pixels (a
     ~53 deg horizontal field of view, near a 640 x 480 structured-light sensor), so
     dz/dx = dz/du * f / z. ``focal_px`` > 0 gives f: a crop window of a frame must pass
-    the whole frame's width, or its normals would differ from the frame's own. Pixels whose central difference touches a missing
-    measurement get the normal facing the camera, (0, 0).
+    the whole frame's width, or its normals would differ from the frame's own. Pixels
+    whose central difference touches a missing measurement get the normal facing the
+    camera, (0, 0).
     """
     d = depth_m.to(torch.float32)
     h = d.shape[0]
