@@ -2,9 +2,10 @@
 # random 240 x 320 windows of the 640 x 480 frames at their own resolution (the holes and
 # rings are a few pixels wide: halving the image lost them), half of them placed on the
 # pile; evaluated on whole frames.
-# `make train` on `make dataset`'s default: about 30 minutes (docs/train.md, "Measured").
+# `make train` on `make dataset`'s default: about 26 minutes on 2 idle cores (2 torch threads);
+# about 38 with OMP_NUM_THREADS=1 beside another job (docs/train.md, "Measured").
 seed: 0
-epochs: 3
+epochs: 4
 device: cpu
 amp: false
 cpu_threads: 0           # 0 = torch's default; 1 is faster when other jobs share the cores
