@@ -570,6 +570,16 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
     return cands
 
 
+def _object_hole(i, mask, part_id, depth, K, cfg, cos_max: float):
+    """The baseline's hole detection: the first hole inside object ``i``'s mask seen at
+    most ``max_tilt_deg`` obliquely (``cos_max``), or None."""
+    for hm in inner_components(mask, cfg.min_region_px):
+        hole = hole_region(i, None, mask, hm, depth, K, cfg.plane_inlier_m, cfg.action_point, part_id)
+        if hole is not None and _view_cos(hole.action_point, hole.normal) >= cos_max:
+            return hole
+    return None
+
+
 def _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep=None):
     if objects is None:
         raise UserError(
@@ -588,15 +598,7 @@ def _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep=None):
         r0, r1, c0, c1 = box
         if int((mask[r0:r1, c0:c1] & (depth[r0:r1, c0:c1] > 0)).sum()) < cfg.min_region_px:
             continue
-        # hole detection: the most visible hole inside the part's mask
-        hole = None
-        for hm in inner_components(mask, cfg.min_region_px):
-            hole = hole_region(
-                i, None, mask, hm, depth, K, cfg.plane_inlier_m, cfg.action_point, o.get("part_id")
-            )
-            if hole is not None and _view_cos(hole.action_point, hole.normal) >= cos_max:
-                break
-            hole = None
+        hole = _object_hole(i, mask, o.get("part_id"), depth, K, cfg, cos_max)
         if hole is None:
             continue
         # the same gripper rule as the function method, on the whole part
@@ -636,13 +638,9 @@ def action_points(depth_m, K, masks: list[dict], cfg: EstimatorConfig, T_world_c
     else:
         cos_max = np.cos(np.radians(cfg.max_tilt_deg))
         for i, o in enumerate(objects or []):
-            mask = np.asarray(o["mask"], dtype=bool)
-            for hm in inner_components(mask, cfg.min_region_px):
-                hole = hole_region(i, None, mask, hm, depth, K, cfg.plane_inlier_m, cfg.action_point,
-                                   o.get("part_id"))
-                if hole is not None and _view_cos(hole.action_point, hole.normal) >= cos_max:
-                    found.append((hole.action_point, hole.normal))
-                    break
+            hole = _object_hole(i, np.asarray(o["mask"], dtype=bool), o.get("part_id"), depth, K, cfg, cos_max)
+            if hole is not None:
+                found.append((hole.action_point, hole.normal))
     out = []
     for p, n in found:
         n = np.asarray(n, dtype=np.float64)
