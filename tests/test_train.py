@@ -283,6 +283,25 @@ def test_head_norm_puts_group_norm_in_fpn_and_mask_head_and_checks_the_arch():
         ModelConfig(**{**TINY, "head_norm": "bn"})
 
 
+def test_mask_roi_size_sets_the_mask_heads_grid_and_its_masks_twice_that():
+    model = build_model(ModelConfig(**{**TINY, "mask_roi_size": 21}), 6)
+    assert model.roi_heads.mask_roi_pool.output_size == (21, 21)
+    logits = []
+    model.roi_heads.mask_predictor.register_forward_hook(lambda m, i, o: logits.append(o.shape))
+    img = torch.rand(3, 72, 96)
+    target = {"boxes": torch.tensor([[10.0, 10.0, 50.0, 40.0]]), "labels": torch.tensor([1]),
+              "masks": torch.zeros(1, 72, 96, dtype=torch.uint8)}
+    target["masks"][0, 15:35, 15:45] = 1
+    model.train()
+    losses = model([img], [target])
+    assert torch.isfinite(losses["loss_mask"]) and logits[-1][-2:] == (42, 42)
+    model.eval()
+    with torch.inference_mode():
+        assert model([img])[0]["masks"].shape[-2:] == (72, 96)
+    with pytest.raises(ValueError, match="mask_roi_size"):
+        ModelConfig(**{**TINY, "mask_roi_size": 3})
+
+
 # ---------------------------------------------------------------- training
 
 

@@ -47,6 +47,9 @@ class ModelConfig:
     # RPN anchor side per FPN level (px at the network's input size); torchvision's
     # default (32 .. 512) misses the small holes and rings of a downscaled bin image
     anchor_sizes: list[int] = field(default_factory=lambda: [32, 64, 128, 256, 512])
+    # side of the RoIAlign grid the mask head sees (torchvision: 14; its masks are twice
+    # that). A big-end ring is ~1.5 bins wide on a 14-grid; 21 gives the head ~2.2
+    mask_roi_size: int = 14
 
     def __post_init__(self) -> None:
         if self.norm not in NORMS:
@@ -61,6 +64,8 @@ class ModelConfig:
             raise ValueError("model.trainable_backbone_layers: must be 0..5")
         if len(self.anchor_sizes) != 5 or any(a <= 0 for a in self.anchor_sizes):
             raise ValueError("model.anchor_sizes: give 5 positive sizes, one per FPN level (P2..P6)")
+        if not 7 <= self.mask_roi_size <= 56:
+            raise ValueError("model.mask_roi_size: give a grid side between 7 and 56 (torchvision's is 14)")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -159,6 +164,11 @@ def build_model(cfg: ModelConfig, num_classes: int):
         model.rpn.anchor_generator = AnchorGenerator(
             tuple((int(a),) for a in cfg.anchor_sizes), ((0.5, 1.0, 2.0),) * 5
         )
+
+    if cfg.mask_roi_size != 14:
+        from torchvision.ops import MultiScaleRoIAlign
+
+        model.roi_heads.mask_roi_pool = MultiScaleRoIAlign(["0", "1", "2", "3"], cfg.mask_roi_size, 2)
 
     path = _resolve_pretrained(cfg.pretrained, cfg.arch)
     if path is not None:
