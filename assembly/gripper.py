@@ -38,6 +38,11 @@ class GripperConfig:
     base_max_force_n: float = 300.0  # bound on the arm's push/pull (the constraint)
     pad_friction: float = 1.0  # rubber pads
     pad_spinning_friction: float = 0.01  # torque per newton about the contact normal (pad area)
+    # the 2F-85's drive is not back-drivable: once the fingers stop on a part they hold where
+    # they stopped (a load cannot push them open), while the motor's squeeze stays the bounded
+    # grip force and can still close them further; False: a force-bounded position motor that
+    # a levered or twisting part pushes open (rounds 1-5)
+    self_locking: bool = True
 
     def __post_init__(self):
         if not 0.01 <= self.stroke_m <= 0.3:
@@ -113,6 +118,7 @@ class Gripper:
                                         [0, 0, 0], [0, 0, 0], physicsClientId=client)
         pb.changeConstraint(self.gear, gearRatio=-1, maxForce=20.0 * c.grip_force_n,
                             physicsClientId=client)
+        self.locked_q: float | None = None  # the fingers' stop while self-locked (else None)
         q = self.q_for_gap(opening_m)
         for j in (0, 1):
             pb.resetJointState(self.body, j, q, physicsClientId=client)
@@ -129,7 +135,11 @@ class Gripper:
         return float(self.cfg.stroke_m - q[0] - q[1])
 
     def hold_fingers(self, q: float) -> None:
-        """Keep both fingers at joint position ``q`` (stiffly: opening / holding open)."""
+        """Keep both fingers at joint position ``q`` (stiffly: opening / holding open); releases
+        the self-lock."""
+        if self.locked_q is not None:
+            self._set_stop(-1.0)
+            self.locked_q = None
         for j in (0, 1):
             self.pb.setJointMotorControl2(
                 self.body, j, self.pb.POSITION_CONTROL, targetPosition=q,
@@ -144,6 +154,33 @@ class Gripper:
                 force=self.cfg.grip_force_n, maxVelocity=self.cfg.close_speed_m_s,
                 physicsClientId=self.cid,
             )
+
+    def lock(self) -> None:
+        """The fingers have stopped on a part: with ``self_locking``, hold them where they are
+        against opening (a one-sided joint stop, as stiff as a joint), the closing motor still
+        squeezing with ``grip_force_n``; without it, nothing changes."""
+        if self.cfg.self_locking:
+            self.locked_q = self._q()
+            self._set_stop(self.locked_q)
+
+    def ratchet(self) -> None:
+        """A self-locked drive that the squeeze closed further holds the new position."""
+        if self.locked_q is not None:
+            q = self._q()
+            if q > self.locked_q + 2e-4:
+                self.locked_q = q
+                self._set_stop(q)
+
+    def _q(self) -> float:
+        states = self.pb.getJointStates(self.body, [0, 1], physicsClientId=self.cid)
+        return float(min(states[0][0], states[1][0]))
+
+    def _set_stop(self, q_min: float) -> None:
+        # a joint limit [q_min, closed]; q_min < 0: no stop (the fingers unbounded, as built)
+        lo, hi = (q_min, self.cfg.stroke_m / 2.0) if q_min >= 0 else (-1.0, 1.0)
+        for j in (0, 1):
+            self.pb.changeDynamics(self.body, j, jointLowerLimit=lo, jointUpperLimit=hi,
+                                   physicsClientId=self.cid)
 
     def finger_speeds(self) -> tuple[float, float]:
         return tuple(

@@ -12,7 +12,8 @@ happens; the trial only watches and names the first thing that went wrong:
 ``missed_grasp``            no part between both pads after closing (gap closed, or no part
                             touching both pads)
 ``tangled_lift``            another part rose with the lift (``tangle_rise_m``), or the wrist
-                            weighed more than ``payload_ratio`` parts and put it back
+                            weighed more than ``payload_ratio`` parts and put it back, or
+                            the wrist felt more than ``lift_force_limit_n`` during the lift
 ``slip_or_drop``            the part moved in the grip beyond ``slip_tol_m`` or fell
 ``gripper_shaft_collision`` a gripper link touched the shaft
 ``wrong_hole``              A was in a hole other than the one meant for the shaft
@@ -129,6 +130,13 @@ class TrialConfig:
     # another part hanging on it; the robot puts it back, backs out and tries again.
     # null: no wrist check (a tangle is found only when the trial judges it)
     payload_ratio: float | None = 1.5
+    # the wrist during the lift: a force this far (N, any direction) from its reading when
+    # the lift began is the part caught on the pile (a protective stop, as the approach's);
+    # the robot stops, puts the part back, backs out and tries again. null: no check
+    lift_force_limit_n: float | None = 50.0
+    # lower A no deeper than the gripper's links clear the shaft top (see run_trial's lower);
+    # False: always insert_depth_m + lower_extra_m (rounds 1-5)
+    shaft_clearance: bool = True
     gripper: GripperConfig = field(default_factory=GripperConfig)
 
     def __post_init__(self):
@@ -280,8 +288,10 @@ class _Trial:
         for _ in range(n):
             self.pb.stepSimulation(physicsClientId=self.cid)
             self.steps += 1
-            if self.grip is not None and self.grip.contacts(self.shaft):
-                self.shaft_touched = True
+            if self.grip is not None:
+                if self.grip.contacts(self.shaft):
+                    self.shaft_touched = True
+                self.grip.ratchet()
             if monitor is not None:
                 why = monitor()
                 if why:
@@ -478,6 +488,7 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
         t.step(1)
         if i > 20 and max(abs(v) for v in g.finger_speeds()) < 1e-3:
             break
+    g.lock()  # the fingers stopped: a self-locking drive holds them there
     t.step(int(0.1 / dt))
     t.snapshot("grasp", T_grasp[:3, 3])
     held = t.parts_touching(0) & t.parts_touching(1)
@@ -523,7 +534,22 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
     # --- lift ----------------------------------------------------------------------
     T_lift = T_g0.copy()
     T_lift[2, 3] += cfg.lift_m
-    t.move(T_lift, cfg.lift_speed_m_s, on_carry)
+    f_start = _wrist_f(t)
+    felt = [0.0]
+
+    def on_lift(p_cmd):
+        if cfg.lift_force_limit_n is not None:
+            felt[0] = float(np.linalg.norm(_wrist_f(t) - f_start))
+            if felt[0] > cfg.lift_force_limit_n:
+                return "caught"
+        return on_carry(p_cmd)
+
+    if t.move(T_lift, cfg.lift_speed_m_s, on_lift) == "caught":
+        res.reason = "tangled_lift"
+        res.detail = (f"the wrist felt {felt[0]:.0f} N {1000 * (g.pose()[2, 3] - T_g0[2, 3]):.0f} mm "
+                      f"into the lift (a protective stop)")
+        t.move(T_g0, cfg.lift_speed_m_s)  # put it back where it was taken, open, back out
+        return _retreat(t, res, T_pre, gap)
     fz = []
     for _ in range(int(round(cfg.hold_s / dt))):
         t.step(1)
@@ -596,7 +622,11 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
     T_turn[2, 3] = max(T_turn[2, 3], T_above[2, 3], wall_top + cfg.clear_height_m)
     T_over = T_above.copy()
     T_over[2, 3] = max(T_above[2, 3], T_turn[2, 3])
-    for T_target in (T_turn, T_over, T_above):
+    # rise before turning: the turn about the vertical swings a long part's far end round,
+    # and below the wall top it swings it into the wall
+    T_rise = T_lift.copy()
+    T_rise[2, 3] = max(T_lift[2, 3], T_turn[2, 3])
+    for T_target in (T_rise, T_turn, T_over, T_above):
         why = t.move(T_target, cfg.carry_speed_m_s, on_carry)
         if why:
             res.reason = why
@@ -617,7 +647,15 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
     res.a_hover_mm = 1000.0 * off_axis(transform_points(g.pose(), A_grip), T_p, hole)
     res.hover_tilt_deg = math.degrees(angle_between(T_p[:3, :3] @ np.asarray(hole.axis, dtype=np.float64),
                                                     [0, 0, 1], undirected=True))
-    T_in = tcp_for(top - np.array([0, 0, cfg.insert_depth_m + cfg.lower_extra_m]))
+    # the planner knows its gripper and the fixture: A goes no deeper than the gripper's
+    # links (palm and pads, as held now, the spiral's reach added) clear the shaft's top
+    # (a tilted palm or a pad near the ring reaches it), but at least insert_depth_m
+    depth = cfg.insert_depth_m + cfg.lower_extra_m
+    if cfg.shaft_clearance:
+        clear = _shaft_clearance(g, tcp_for(top) @ np.linalg.inv(g.pose()), top,
+                                 t.shaft_d / 2.0 + cfg.search_radius_m + 0.002)
+        depth = max(cfg.insert_depth_m, min(depth, clear - 0.002))
+    T_in = tcp_for(top - np.array([0, 0, depth]))
 
     def on_lower(p_cmd):
         # a force-limited insertion: the arm stops where the part (or gripper) is blocked
@@ -683,6 +721,27 @@ def _retreat(t: _Trial, res: TrialResult, T_pre: np.ndarray, gap_m: float) -> Tr
     t.step(int(round(t.cfg.retreat_settle_s / t.cfg.timestep_s)))
     res.pile_after = {k: t.part_pose(k) for k in sorted(t.bodies)}
     return res
+
+
+def _shaft_clearance(g: Gripper, T_move: np.ndarray, top: np.ndarray, radius_m: float) -> float:
+    """How far (m) the gripper can go down from its pose after the rigid motion ``T_move``
+    (4, 4) before a palm or pad point within ``radius_m`` of the vertical shaft axis through
+    ``top`` (3,) reaches the shaft top's height; inf if none is that close."""
+    u = np.linspace(-1.0, 1.0, 9)
+    grid = np.stack(np.meshgrid(u, u, u, indexing="ij"), -1).reshape(-1, 3)
+    grid = grid[np.abs(grid).max(axis=1) == 1.0]  # the box surfaces
+    best = math.inf
+    for T_box, half in g.boxes():
+        pts = transform_points(T_move @ T_box, grid * np.asarray(half))
+        near = np.linalg.norm(pts[:, :2] - top[:2], axis=1) < radius_m
+        if near.any():
+            best = min(best, float(pts[near, 2].min() - top[2]))
+    return best
+
+
+def _wrist_f(t: _Trial) -> np.ndarray:
+    """(3,) the force the arm holds the gripper (and its load) with, N."""
+    return np.asarray(t.pb.getConstraintState(t.grip.constraint, physicsClientId=t.cid)[:3], dtype=np.float64)
 
 
 def _wrist_fz(t: _Trial) -> float:
