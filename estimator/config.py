@@ -122,7 +122,7 @@ class EstimatorConfig:
     gripper: Gripper = field(default_factory=Gripper)
     graspability: Graspability = field(default_factory=Graspability)
     depth_u8: DepthU8 = field(default_factory=DepthU8)
-    mask_threshold: float = 0.5  # model mask probability -> bool
+    mask_threshold: float | None = None  # model mask probability -> bool; None: the model's own (model.json)
     min_score: float = 0.5  # model detections below this are dropped
     min_region_px: int = 30  # regions (and holes) smaller than this are ignored
     plane_inlier_m: float = 0.003  # ring top-surface inliers for the circle fit
@@ -161,7 +161,7 @@ class EstimatorConfig:
             raise ValueError(
                 f"action_point: {self.action_point!r} is not one of {', '.join(ACTION_POINTS)}"
             )
-        if not 0 <= self.mask_threshold <= 1:
+        if self.mask_threshold is not None and not 0 <= self.mask_threshold <= 1:
             raise ValueError("mask_threshold: must be in [0, 1]")
         if not 0 < self.prefer_approach_tilt_deg <= 90:
             raise ValueError("prefer_approach_tilt_deg: must be in (0, 90] (90 = off)")

@@ -159,13 +159,19 @@ def _categories_of(predictor) -> list[dict]:
     return cats
 
 
-def model_masks(predictor, depth_m: np.ndarray, mask_threshold: float, min_score: float) -> list[dict]:
+def _threshold(predictor, mask_threshold: float | None) -> float:
+    """The mask probability cut: the one given, else the model's own (``Predictor.mask_threshold``)."""
+    return float(getattr(predictor, "mask_threshold", 0.5) if mask_threshold is None else mask_threshold)
+
+
+def model_masks(predictor, depth_m: np.ndarray, mask_threshold: float | None, min_score: float) -> list[dict]:
     """Function masks of a model (``infer.load``): detections -> estimator mask dicts.
 
     Categories are the bundle's (model.json); the function and region class of a
     category come from its name in the taxonomy when the bundle does not give them.
     """
     det = predictor(depth_m, score_threshold=min_score)  # no masks pasted for the rest
+    thr = _threshold(predictor, mask_threshold)
     table = category_table()
     cats = {int(c["id"]): c for c in _categories_of(predictor)}
     out = []
@@ -181,7 +187,7 @@ def model_masks(predictor, depth_m: np.ndarray, mask_threshold: float, min_score
                 "category": c["name"],
                 "function": c.get("function", fn),
                 "region_class": c.get("region_class", cls),
-                "mask": np.asarray(m) >= mask_threshold,
+                "mask": np.asarray(m) >= thr,
                 "score": float(score),
                 "part_id": None,
             }
@@ -189,11 +195,12 @@ def model_masks(predictor, depth_m: np.ndarray, mask_threshold: float, min_score
     return out
 
 
-def model_objects(predictor, depth_m: np.ndarray, mask_threshold: float, min_score: float) -> list[dict]:
+def model_objects(predictor, depth_m: np.ndarray, mask_threshold: float | None, min_score: float) -> list[dict]:
     """Object (whole part) masks of an objects model."""
     det = predictor(depth_m, score_threshold=min_score)
+    thr = _threshold(predictor, mask_threshold)
     return [
-        {"mask": np.asarray(m) >= mask_threshold, "score": float(s), "part_id": None}
+        {"mask": np.asarray(m) >= thr, "score": float(s), "part_id": None}
         for s, m in zip(det["scores"], det["masks"], strict=True)
         if float(s) >= min_score
     ]

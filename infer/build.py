@@ -52,6 +52,8 @@ def meta_of(ckpt: dict, path: str | Path) -> dict:
             "accepts": "(H, W) float32 metres or (H, W) uint16 millimetres; 0 = no measurement",
         },
         "image_size": {"min_size": mc.get("min_size"), "max_size": mc.get("max_size")},
+        # mask probability at or above which a pixel is the detection's (train.model.ModelConfig)
+        "mask_threshold": float(mc.get("mask_threshold", 0.5)),
         "model_config": mc,
     }
 

@@ -65,9 +65,10 @@ def predict_files(predictor, inputs: list[str | Path], out: str | Path, score_th
     for rec in tqdm(recs, desc="predict", unit="img", disable=len(recs) < 3):
         depth = read_depth(rec["path"])
         det = predictor(depth, score_threshold=score_threshold)
-        results.extend(to_coco(det, rec["id"]))
+        results.extend(to_coco(det, rec["id"], predictor.mask_threshold))
         name = _overlay_name(rec, taken)
-        img = overlay(depth, det, predictor.categories, predictor.p_min_m, predictor.p_max_m)
+        img = overlay(depth, det, predictor.categories, predictor.p_min_m, predictor.p_max_m,
+                      predictor.mask_threshold)
         atomic_write(out / "overlays" / name, lambda p, img=img: _imwrite(cv2, p, img))
         images.append(
             {"id": rec["id"], "file_name": rec["file_name"], "height": int(depth.shape[0]),
@@ -106,7 +107,7 @@ def evaluate_split(predictor, dataset: str | Path, split: str = "test", score_th
         chunk = images[i : i + batch]
         depths = [read_depth(Path(dataset) / im["file_name"]) for im in chunk]
         for im, det in zip(chunk, predictor(depths, score_threshold=score_threshold), strict=True):
-            results.extend(to_coco(det, im["id"]))
+            results.extend(to_coco(det, im["id"], predictor.mask_threshold))
     report = coco_eval(gt, results)
     report.update({"split": split, "images": len(images), "detections": len(results),
                    "dataset": str(dataset), "score_threshold": score_threshold})

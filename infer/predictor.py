@@ -23,7 +23,8 @@ class Predictor:
     list of dicts, run ``batch_size`` images at a time.
 
     Attributes: ``kind`` ("torchscript" | "checkpoint"), ``device``, ``meta`` (model.json's
-    self-description), ``family``, ``categories``, ``p_min_m``, ``p_max_m``.
+    self-description), ``family``, ``categories``, ``p_min_m``, ``p_max_m``, ``mask_threshold``
+    (the mask probability at or above which a pixel is the detection's; masks come back soft).
 
     ``jit_optimize`` (TorchScript only; None = on CUDA only): run the graph executor's
     profiling optimizer. On CPU it costs ~1 s of compilation on the first two calls and
@@ -44,6 +45,7 @@ class Predictor:
         self.categories: list[dict] = meta["categories"]
         self.p_min_m: float = meta["input"]["p_min_m"]
         self.p_max_m: float = meta["input"]["p_max_m"]
+        self.mask_threshold: float = float(meta.get("mask_threshold", 0.5))  # bundles before it: 0.5
 
     def category(self, label: int) -> dict:
         for c in self.categories:

@@ -14,13 +14,14 @@ from funcbin.errors import UserError
 log = logging.getLogger(__name__)
 
 
-def to_coco(det: dict, image_id: int) -> list[dict]:
-    """One image's detections -> COCO result records (masks binarised at 0.5, RLE counts as str)."""
+def to_coco(det: dict, image_id: int, mask_threshold: float = 0.5) -> list[dict]:
+    """One image's detections -> COCO result records (masks binarised at ``mask_threshold``,
+    the model's ``Predictor.mask_threshold``; RLE counts as str)."""
     from pycocotools import mask as mask_util
 
     out = []
     for box, label, score, m in zip(det["boxes"], det["labels"], det["scores"], det["masks"], strict=True):
-        rle = mask_util.encode(np.asfortranarray((m >= 0.5).astype(np.uint8)))
+        rle = mask_util.encode(np.asfortranarray((m >= mask_threshold).astype(np.uint8)))
         rle["counts"] = rle["counts"].decode("ascii")
         x0, y0, x1, y1 = (float(v) for v in box)
         out.append(
@@ -35,7 +36,8 @@ def to_coco(det: dict, image_id: int) -> list[dict]:
     return out
 
 
-def overlay(depth_m: np.ndarray, det: dict, categories: list[dict], p_min_m: float, p_max_m: float) -> np.ndarray:
+def overlay(depth_m: np.ndarray, det: dict, categories: list[dict], p_min_m: float, p_max_m: float,
+            mask_threshold: float = 0.5) -> np.ndarray:
     """(H, W, 3) uint8 BGR: depth (eq. 1 grey) under the masks in their function colours.
 
     Lower scores are drawn first so the most confident detection lies on top.
@@ -52,7 +54,7 @@ def overlay(depth_m: np.ndarray, det: dict, categories: list[dict], p_min_m: flo
         if cat is None:
             continue
         bgr = np.array(_colour(cat)[::-1], np.float32)
-        m = det["masks"][k] >= 0.5
+        m = det["masks"][k] >= mask_threshold
         img[m] = 0.45 * img[m] + 0.55 * bgr
     img = img.astype(np.uint8)
     for k in np.argsort(det["scores"], kind="stable"):

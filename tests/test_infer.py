@@ -374,3 +374,30 @@ def test_objects_checkpoint_gets_object_categories_and_bad_family_is_user_error(
         meta_of(dict(ck, family="piston", task="functions"), "x.pt")
     with pytest.raises(UserError, match="differ from labels.taxonomy"):
         meta_of(dict(ck, family="bolt", task="functions", categories=taxonomy.categories(FAMILY)), "x.pt")
+
+
+def test_mask_threshold_goes_from_the_model_config_to_the_predictor_results_and_estimator(bundle, checkpoint, tmp_path):
+    from pycocotools import mask as mask_util
+
+    import infer
+    from estimator.sources import model_masks
+    from infer.results import to_coco
+
+    assert json.loads(bundle.with_suffix(".json").read_text())["mask_threshold"] == 0.5
+    ck = torch.load(checkpoint, weights_only=True)
+    ck["model_config"]["mask_threshold"] = 0.3
+    low = tmp_path / "low.pt"
+    torch.save(ck, low)
+    p = infer.load(low)
+    assert p.mask_threshold == 0.3 and infer.load(bundle).mask_threshold == 0.5
+    depth = _scene(7)[0]
+    det = p(depth)
+    assert len(det["scores"]) > 0
+    recs = to_coco(det, 7, p.mask_threshold)
+    for r, m in zip(recs, det["masks"], strict=True):
+        assert np.array_equal(mask_util.decode(r["segmentation"]).astype(bool), m >= 0.3)
+    own = model_masks(p, depth, None, 0.0)  # the estimator's default: the model's own cut
+    given = model_masks(p, depth, 0.9, 0.0)
+    assert [m["mask"].sum() for m in own] == [int((m >= 0.3).sum()) for m in det["masks"]]
+    assert [m["mask"].sum() for m in given] == [int((m >= 0.9).sum()) for m in det["masks"]]
+    assert sum(m["mask"].sum() for m in own) > sum(m["mask"].sum() for m in given)  # soft masks: the cut matters

@@ -283,9 +283,11 @@ def test_head_norm_puts_group_norm_in_fpn_and_mask_head_and_checks_the_arch():
         ModelConfig(**{**TINY, "head_norm": "bn"})
 
 
-def test_mask_roi_size_sets_the_mask_heads_grid_and_its_masks_twice_that():
-    model = build_model(ModelConfig(**{**TINY, "mask_roi_size": 21}), 6)
+def test_mask_roi_size_and_head_layers_shape_the_mask_head_and_its_masks_are_twice_the_grid():
+    model = build_model(ModelConfig(**{**TINY, "mask_roi_size": 21, "mask_head_layers": [32, 48]}), 6)
     assert model.roi_heads.mask_roi_pool.output_size == (21, 21)
+    convs = [m for m in model.roi_heads.mask_head.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert [c.out_channels for c in convs] == [32, 48] and model.roi_heads.mask_predictor.mask_fcn_logits.out_channels == 6
     logits = []
     model.roi_heads.mask_predictor.register_forward_hook(lambda m, i, o: logits.append(o.shape))
     img = torch.rand(3, 72, 96)
@@ -300,6 +302,10 @@ def test_mask_roi_size_sets_the_mask_heads_grid_and_its_masks_twice_that():
         assert model([img])[0]["masks"].shape[-2:] == (72, 96)
     with pytest.raises(ValueError, match="mask_roi_size"):
         ModelConfig(**{**TINY, "mask_roi_size": 3})
+    with pytest.raises(ValueError, match="mask_head_layers"):
+        ModelConfig(arch="maskrcnn_resnet50_fpn_v2", mask_head_layers=[64])
+    with pytest.raises(ValueError, match="mask_threshold"):
+        ModelConfig(**{**TINY, "mask_threshold": 1.0})
 
 
 # ---------------------------------------------------------------- training
@@ -345,9 +351,13 @@ def test_resume_equals_unbroken_run_and_checkpoint_is_weights_only(syn, tmp_path
     assert ck["input"] == {"encoding": "depth_u8", "p_min_m": 0.5, "p_max_m": 1.0, "channels": "depth3"}
     assert ck["categories"] == taxonomy.categories("connecting_rod")
     assert ck["model_config"] == cfg.model.to_dict()
-    # a run stopped after epoch 1, then resumed
+    # a run stopped after epoch 1, then resumed; its checkpoint predates three ModelConfig
+    # fields, which it holds at their defaults
     (tmp_path / "b").mkdir()
-    shutil.copy(tmp_path / "a" / "epoch_001.pt", tmp_path / "b" / "last.pt")
+    old = torch.load(tmp_path / "a" / "epoch_001.pt", weights_only=True)
+    for key in ("mask_roi_size", "mask_head_layers", "mask_threshold"):
+        del old["model_config"][key]
+    torch.save(old, tmp_path / "b" / "last.pt")
     with pytest.raises(UserError, match="--resume"):
         main(cfg, syn, tmp_path / "b", show_progress=False)
     main(cfg, syn, tmp_path / "b", resume=True, show_progress=False)

@@ -92,8 +92,9 @@ def train_one_epoch(model, optimizer, scheduler, loader, device, epoch: int, *, 
     }
 
 
-def predict(model, loader, device, show_progress: bool = False) -> list[dict]:
-    """COCO result records (segm RLE and bbox) of ``model`` over ``loader``."""
+def predict(model, loader, device, show_progress: bool = False, mask_threshold: float = 0.5) -> list[dict]:
+    """COCO result records (segm RLE and bbox) of ``model`` over ``loader``; a mask holds the
+    pixels whose probability is at least ``mask_threshold``."""
     import torch
     from pycocotools import mask as mask_util
     from tqdm import tqdm
@@ -107,7 +108,7 @@ def predict(model, loader, device, show_progress: bool = False) -> list[dict]:
                 boxes = out["boxes"].cpu().numpy()
                 scores = out["scores"].cpu().numpy()
                 labels = out["labels"].cpu().numpy()
-                masks = (out["masks"][:, 0] > 0.5).cpu().numpy().astype(np.uint8)
+                masks = (out["masks"][:, 0] >= mask_threshold).cpu().numpy().astype(np.uint8)
                 for i in range(len(scores)):
                     rle = mask_util.encode(np.asfortranarray(masks[i]))
                     x0, y0, x1, y1 = (float(v) for v in boxes[i])
@@ -159,10 +160,10 @@ def coco_metrics(coco_gt, results: list[dict], image_ids: list[int], categories:
     return out
 
 
-def evaluate(model, loader, split, device, show_progress: bool = False) -> dict:
+def evaluate(model, loader, split, device, show_progress: bool = False, mask_threshold: float = 0.5) -> dict:
     """COCO metrics of ``model`` on the images of ``loader`` (a DepthCocoDataset without aug)."""
     t0 = time.perf_counter()
-    results = predict(model, loader, device, show_progress)
+    results = predict(model, loader, device, show_progress, mask_threshold)
     metrics = coco_metrics(split.coco, results, loader.dataset.ids, split.categories)
     metrics["detections"] = len(results)
     metrics["time_s"] = time.perf_counter() - t0

@@ -50,6 +50,11 @@ class ModelConfig:
     # side of the RoIAlign grid the mask head sees (torchvision: 14; its masks are twice
     # that). A big-end ring is ~1.5 bins wide on a 14-grid; 21 gives the head ~2.2
     mask_roi_size: int = 14
+    # resnet18 archs: channels of each mask head conv; empty = the arch's own (lite: 128, 128)
+    mask_head_layers: list[int] = field(default_factory=list)
+    # test time: a pixel belongs to a detection where its mask probability is at least this
+    # (MMDetection's mask_thr_binary); evaluation, export and the estimator read it from here
+    mask_threshold: float = 0.5
 
     def __post_init__(self) -> None:
         if self.norm not in NORMS:
@@ -66,6 +71,10 @@ class ModelConfig:
             raise ValueError("model.anchor_sizes: give 5 positive sizes, one per FPN level (P2..P6)")
         if not 7 <= self.mask_roi_size <= 56:
             raise ValueError("model.mask_roi_size: give a grid side between 7 and 56 (torchvision's is 14)")
+        if not 0.0 < self.mask_threshold < 1.0:
+            raise ValueError("model.mask_threshold: give a mask probability between 0 and 1 (0.5 is usual)")
+        if self.mask_head_layers and (self.arch.startswith("maskrcnn_resnet50") or min(self.mask_head_layers) <= 0):
+            raise ValueError("model.mask_head_layers: positive channel counts, for the resnet18 archs only")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -156,6 +165,12 @@ def build_model(cfg: ModelConfig, num_classes: int):
         else:
             model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 256, head_norm), num_classes, kw, 1024,
                            (256,) * 4, head_norm)
+        if cfg.mask_head_layers:
+            from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
+
+            layers = tuple(int(c) for c in cfg.mask_head_layers)
+            model.roi_heads.mask_head = MaskRCNNHeads(model.backbone.out_channels, layers, 1, norm_layer=head_norm)
+            model.roi_heads.mask_predictor = MaskRCNNPredictor(layers[-1], layers[-1], num_classes)
 
     if list(cfg.anchor_sizes) != [32, 64, 128, 256, 512]:
         from torchvision.models.detection.anchor_utils import AnchorGenerator

@@ -230,7 +230,8 @@ def main(cfg: TrainConfig, dataset: str | Path, out: str | Path, resume: bool = 
             raise UserError(f"{ckpt_path}: the model was trained on categories "
                             f"{[c['name'] for c in ckpt.get('categories') or []]}, dataset {dataset} has "
                             f"{[c['name'] for c in categories]}; use a matching dataset or a new --out")
-        if ckpt["model_config"] != cfg.model.to_dict():
+        # a checkpoint older than a ModelConfig field holds that field's default
+        if from_dict(ModelConfig, dict(ckpt["model_config"])).to_dict() != cfg.model.to_dict():
             raise UserError(f"{ckpt_path}: model config differs from the one given; resume with the run's config "
                             f"({out / 'config.json'})")
 
@@ -340,7 +341,8 @@ def _train(cfg, dataset, out, resume, ckpt, device, rank, world, per_rank, train
         last = epoch + 1 == cfg.epochs
         if rank == 0:
             if (epoch + 1) % cfg.eval_every == 0 or last:
-                record["val"] = evaluate(model, val_loader, val_ds.split, device, show_progress)
+                record["val"] = evaluate(model, val_loader, val_ds.split, device, show_progress,
+                                         cfg.model.mask_threshold)
             history.append(record)
             seg = (record.get("val") or {}).get("segm", {}).get("AP")
             is_best = seg is not None and seg > best

@@ -28,7 +28,7 @@ graspability:             # Domae et al. 2014
 depth_u8:                 # eq. 1 range for depth given as 8-bit images
   p_min_m: 0.5
   p_max_m: 1.5
-mask_threshold: 0.5       # model mask probability -> mask
+mask_threshold: null      # model mask probability -> mask; null: the model's own (its model.json)
 min_score: 0.5            # model detections below this score are dropped
 min_region_px: 30         # smaller regions (and holes) are ignored
 plane_inlier_m: 0.003     # ring top-face inliers for the hole's plane and circle fit
