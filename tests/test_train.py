@@ -369,6 +369,32 @@ def test_resume_equals_unbroken_run_and_checkpoint_is_weights_only(syn, tmp_path
     assert [json.loads(x)["train"]["loss"] for x in ha] == [json.loads(x)["train"]["loss"] for x in hb]
 
 
+def test_loss_weights_scale_each_loss_in_the_sum_trained_on(syn):
+    from torch.utils.data import DataLoader
+
+    from train.data import collate
+    from train.engine import train_one_epoch
+
+    ds = DepthCocoDataset(open_split(syn, "functions", "train"), "depth3", NO_AUG, seed=0)
+    loader = DataLoader(ds, batch_size=2, collate_fn=collate)
+    torch.manual_seed(0)
+    model = build_model(ModelConfig(**TINY), 6)
+    head = [p.detach().clone() for p in model.roi_heads.mask_predictor.parameters()]
+    box = [p.detach().clone() for p in model.roi_heads.box_predictor.parameters()]
+    opt = torch.optim.SGD(model.parameters(), lr=0.02)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 1.0)
+    stats = train_one_epoch(model, opt, sched, loader, torch.device("cpu"), 1, show_progress=False,
+                            loss_weights={"loss_mask": 0.0})
+    # a zero weight: the mask predictor, which only the mask loss reaches, learns nothing
+    assert all(torch.equal(a, b) for a, b in zip(head, model.roi_heads.mask_predictor.parameters(), strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(box, model.roi_heads.box_predictor.parameters(), strict=True))
+    assert stats["losses"]["loss_mask"] > 0  # reported unweighted
+    with pytest.raises(ValueError, match="loss_weights"):
+        OptimConfig(loss_weights={"loss_masks": 2.0})
+    with pytest.raises(ValueError, match="loss_weights"):
+        OptimConfig(loss_weights={"loss_mask": -1.0})
+
+
 def test_non_finite_loss_stops_with_a_message(syn, tmp_path):
     from train.engine import TrainingDiverged
 

@@ -18,8 +18,12 @@ class TrainingDiverged(RuntimeError):
 
 
 def train_one_epoch(model, optimizer, scheduler, loader, device, epoch: int, *, scaler=None,
-                    amp: bool = False, clip_grad_norm: float = 0.0, show_progress: bool = True) -> dict:
+                    amp: bool = False, clip_grad_norm: float = 0.0, show_progress: bool = True,
+                    loss_weights: dict | None = None) -> dict:
     """Train ``model`` for one pass over ``loader``; the scheduler steps every iteration.
+
+    The loss trained on is the sum of torchvision's losses, each times its ``loss_weights``
+    factor (1 where none is given); "loss" and "losses" report that sum and the unweighted parts.
 
     Returns ``{"loss", "losses": {name: mean}, "steps", "images", "time_s",
     "images_per_s", "data_wait_share"}`` where ``data_wait_share`` is the fraction of
@@ -29,6 +33,7 @@ def train_one_epoch(model, optimizer, scheduler, loader, device, epoch: int, *, 
     from tqdm import tqdm
 
     model.train()
+    weights = loss_weights or {}
     sums: dict[str, float] = {}
     total = 0.0
     steps = images = 0
@@ -48,7 +53,7 @@ def train_one_epoch(model, optimizer, scheduler, loader, device, epoch: int, *, 
                    for t in targets]
         with torch.autocast(device_type=device.type, enabled=amp):
             loss_dict = model(imgs, targets)
-            loss = sum(loss_dict.values())
+            loss = sum(float(weights.get(k, 1.0)) * v for k, v in loss_dict.items())
         value = float(loss.detach())
         if not math.isfinite(value):
             parts = ", ".join(f"{k}={float(v.detach()):.4g}" for k, v in loss_dict.items())

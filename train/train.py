@@ -48,6 +48,9 @@ class DataConfig:
             raise ValueError("data.batch_size: must be >= 1 (and workers, max_val_images >= 0)")
 
 
+LOSSES = ("loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg")
+
+
 @dataclass
 class OptimConfig:
     name: str = "sgd"  # sgd | adamw
@@ -60,6 +63,8 @@ class OptimConfig:
     milestones: list[float] = field(default_factory=lambda: [0.67, 0.89])  # multistep: fractions of the run
     gamma: float = 0.1
     clip_grad_norm: float = 0.0  # 0 = no clipping
+    # factor on each of torchvision's Mask R-CNN losses in the sum trained on (missing = 1)
+    loss_weights: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.name not in ("sgd", "adamw"):
@@ -68,6 +73,13 @@ class OptimConfig:
             raise ValueError(f"optim.schedule: unknown {self.schedule!r}; choose cosine, multistep or constant")
         if not self.lr > 0:
             raise ValueError("optim.lr: must be > 0")
+        if not isinstance(self.loss_weights, dict):
+            raise ValueError("optim.loss_weights: give a mapping such as {loss_mask: 2.0}")
+        for k, w in self.loss_weights.items():
+            if k not in LOSSES:
+                raise ValueError(f"optim.loss_weights: unknown loss {k!r}; choose from {', '.join(LOSSES)}")
+            if isinstance(w, bool) or not isinstance(w, (int, float)) or w < 0:
+                raise ValueError(f"optim.loss_weights.{k}: give a number >= 0, got {w!r}")
 
 
 @dataclass
@@ -331,7 +343,8 @@ def _train(cfg, dataset, out, resume, ckpt, device, rank, world, per_rank, train
         sampler.set_epoch(epoch)
         train_ds.set_epoch(epoch)
         stats = train_one_epoch(net, optimizer, scheduler, loader, device, epoch + 1, scaler=scaler, amp=amp,
-                                clip_grad_norm=cfg.optim.clip_grad_norm, show_progress=show_progress and rank == 0)
+                                clip_grad_norm=cfg.optim.clip_grad_norm, show_progress=show_progress and rank == 0,
+                                loss_weights=cfg.optim.loss_weights)
         step += stats["steps"]
         if ddp:  # the logged loss: mean over processes
             t = torch.tensor([stats["loss"]], dtype=torch.float64, device=device)
