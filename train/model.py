@@ -153,24 +153,19 @@ def build_model(cfg: ModelConfig, num_classes: int):
         norm_layer = {"frozen_bn": misc_nn_ops.FrozenBatchNorm2d, "bn": torch.nn.BatchNorm2d, "gn": gn}[cfg.norm]
         backbone = resnet18(weights=None, norm_layer=norm_layer)
         head_norm = gn if cfg.head_norm == "gn" else None
+        own = tuple(int(c) for c in cfg.mask_head_layers)  # empty: the arch's own mask head
         if cfg.arch == "resnet18_fpn_tiny":
             # CPU tests: fewer FPN channels and smaller heads
             model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 64, head_norm), num_classes, kw, 256,
-                           (64, 64), head_norm)
+                           own or (64, 64), head_norm)
         elif cfg.arch == "resnet18_fpn_lite":
             # CPU training: the 4 x 256-channel mask head on every positive RoI is most of a
             # resnet18_fpn step on CPU; 128-channel FPN and 2 x 128 mask convs cut it ~10x
             model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 128, head_norm), num_classes, kw, 512,
-                           (128, 128), head_norm)
+                           own or (128, 128), head_norm)
         else:
             model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 256, head_norm), num_classes, kw, 1024,
-                           (256,) * 4, head_norm)
-        if cfg.mask_head_layers:
-            from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
-
-            layers = tuple(int(c) for c in cfg.mask_head_layers)
-            model.roi_heads.mask_head = MaskRCNNHeads(model.backbone.out_channels, layers, 1, norm_layer=head_norm)
-            model.roi_heads.mask_predictor = MaskRCNNPredictor(layers[-1], layers[-1], num_classes)
+                           own or (256,) * 4, head_norm)
 
     if list(cfg.anchor_sizes) != [32, 64, 128, 256, 512]:
         from torchvision.models.detection.anchor_utils import AnchorGenerator
