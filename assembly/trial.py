@@ -746,7 +746,7 @@ def _wrist_f(t: _Trial) -> np.ndarray:
 
 def _wrist_fz(t: _Trial) -> float:
     """The vertical force the arm holds the gripper (and its load) up with, N."""
-    return float(t.pb.getConstraintState(t.grip.constraint, physicsClientId=t.cid)[2])
+    return float(_wrist_f(t)[2])
 
 
 def _force_insert(t: _Trial, T_in: np.ndarray) -> None:
