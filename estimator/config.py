@@ -134,6 +134,9 @@ class EstimatorConfig:
     max_tilt_deg: float = 60.0
     # hole masks (class of a ring) become action regions where no ring encloses a hole
     action_from_masks: bool = False
+    # ... and without action_from_masks, such holes (a ring occluded across: a neighbour on
+    # it) still give candidates, chosen after every candidate on a closed ring; false: none
+    open_ring_fallback: bool = True
     # grasps whose approach leans more than this from the viewing ray are chosen last
     # (Graspability checks the footprint along the view; 90 = the paper's rule alone)
     prefer_approach_tilt_deg: float = 25.0
@@ -150,6 +153,12 @@ class EstimatorConfig:
     # a blocked grasp: its approach tilted about the jaw axis by these angles (degrees,
     # each either way, smallest first) until its path is clear; [] = off
     reorient_deg: list = field(default_factory=lambda: [10.0, 20.0, 30.0])
+    # grasps on a part with something lying over it (more than this share of the part's
+    # outline has a surface cover_dz_m or more nearer the camera just outside it) are chosen
+    # after the others: lifting it drags that neighbour along or pulls it from under it; 1 = off
+    max_covered_fraction: float = 0.02
+    cover_dz_m: float = 0.008
+    cover_band_m: float = 0.005  # how far outside the outline a cover is looked for
     # the bin's inner volume in the world frame [[x0, y0, z0], [x1, y1, z1]] (z0 the
     # floor top, z1 the wall top): known cell geometry; null = no bin check
     bin_inner_box_m: list | None = None
@@ -171,6 +180,10 @@ class EstimatorConfig:
             raise ValueError(f"reorient_deg: angles within [-60, 60] degrees, got {self.reorient_deg}")
         if self.path_retries < 0:
             raise ValueError("path_retries: must be >= 0")
+        if not 0 <= self.max_covered_fraction <= 1:
+            raise ValueError("max_covered_fraction: must be in [0, 1] (1 = off)")
+        if self.cover_dz_m <= 0 or self.cover_band_m <= 0:
+            raise ValueError("cover_dz_m, cover_band_m: must be > 0")
         if self.path_margin_m < 0 or self.pre_grasp_m < 0:
             raise ValueError("path_margin_m, pre_grasp_m: must be >= 0")
         if self.bin_inner_box_m is not None:

@@ -386,6 +386,32 @@ def avoid_mask(shape: tuple[int, int], K, T_world_cam, points_world, radius_m: f
     return keep.astype(bool)
 
 
+def covered_fraction(mask: np.ndarray, depth: np.ndarray, K, cfg: EstimatorConfig) -> float:
+    """Share of a part's outline (``mask``'s pixels within ``cover_band_m`` outside it) where
+    the observed surface is ``cover_dz_m`` or more nearer the camera than the part's nearest
+    pixel there: something lies over the part's edge (a neighbour on it). 0 for a part on
+    top of the pile, or an empty mask."""
+    import cv2
+
+    mask = np.asarray(mask, dtype=bool)
+    box = bbox_of(mask)
+    if box is None:
+        return 0.0
+    z = float(np.median(depth[mask & (depth > 0)])) if (mask & (depth > 0)).any() else 0.0
+    if z <= 0:
+        return 0.0
+    px = max(1, int(round(cfg.cover_band_m * float(K[0, 0]) / z)))
+    r0, r1, c0, c1 = box
+    r0, c0 = max(r0 - px, 0), max(c0 - px, 0)
+    r1, c1 = min(r1 + px, mask.shape[0]), min(c1 + px, mask.shape[1])
+    m, d = mask[r0:r1, c0:c1], depth[r0:r1, c0:c1].astype(np.float32)
+    kernel = np.ones((2 * px + 1, 2 * px + 1), np.uint8)
+    band = (cv2.dilate(m.astype(np.uint8), kernel) > 0) & ~m
+    part_z = cv2.erode(np.where(m & (d > 0), d, np.float32(1e6)), kernel)  # the part's nearest
+    over = band & (d > 0) & (d < part_z - cfg.cover_dz_m)
+    return float(over.sum()) / max(int(band.sum()), 1)
+
+
 def _action_params(point, T_world_cam):
     out = {"position_cam": _r(point), "position_world": None}
     if T_world_cam is not None:
@@ -442,10 +468,12 @@ def function_regions(depth, K, masks, cfg: EstimatorConfig):
             r = surface_region(i, fn, cls, mask, depth, K, cfg.min_region_px, part, score)
             if r is not None:
                 action.append(r)
-    if cfg.action_from_masks:
+    if cfg.action_from_masks or cfg.open_ring_fallback:
         for i in pending:
             r = _hole_from_mask(i, masks[i], rings, hole_masks, depth, K, cfg)
             if r is not None:
+                if not cfg.action_from_masks:
+                    r.extra["open_ring"] = True  # a last resort (rank_key)
                 action.append(r)
     if cfg.max_tilt_deg < 90:
         cos_max = np.cos(np.radians(cfg.max_tilt_deg))
@@ -556,8 +584,13 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
         part = y.part_id
         if part is None and obj_g is not None and obj_g[i] is not None:
             part = objects[obj_g[i]].get("part_id")
+        # the part's mask: its object mask where object recognition gives it, else the
+        # grasping region and the action region's ring
+        whole = objects[obj_g[i]]["mask"] if obj_g is not None and obj_g[i] is not None else y.mask | x.support
         cands.append(
             {
+                "_covered": covered_fraction(whole, depth, K, cfg),
+                "_open_ring": bool(x.extra.get("open_ring")),
                 "G": dict(G),
                 "A": _action_params(x.action_point, T_world_cam),
                 "pair_score": round(float(scores[i]), 6),
@@ -609,6 +642,7 @@ def _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep=None):
             continue
         cands.append(
             {
+                "_covered": covered_fraction(mask, depth, K, cfg),
                 "G": G,
                 "A": _action_params(hole.action_point, T_world_cam),
                 "pair_score": None,
@@ -653,8 +687,10 @@ def action_points(depth_m, K, masks: list[dict], cfg: EstimatorConfig, T_world_c
 
 def rank_key(c: dict, cfg: EstimatorConfig) -> tuple:
     """Sort key of a candidate (smaller first); pops its private ``_view_cos`` and
-    ``_path_hits`` from ``c["G"]``: clear paths (along the face normal, then tilted about
-    the jaw axis: ``reorient_deg``), then squaring turns within
+    ``_path_hits`` from ``c["G"]`` and ``_covered``, ``_open_ring`` from ``c``: clear paths
+    first, among them A on a closed ring before an open one (``open_ring_fallback``), then
+    parts nothing lies over (``max_covered_fraction``), then paths along the face normal
+    before ones tilted about the jaw axis (``reorient_deg``), then squaring turns within
     ``prefer_max_turn_deg``, then approaches within ``prefer_approach_tilt_deg`` of the
     view, then grasp confidence, pair score, action index."""
     v = c["G"].pop("_view_cos")
@@ -669,7 +705,11 @@ def rank_key(c: dict, cfg: EstimatorConfig) -> tuple:
     # a path cleared only by tilting the approach off the face normal (reorient_deg): after
     # the grasps that are clear along it
     tilted = bool(c["G"].get("reorient_deg", 0.0))
-    return (blocked, tilted, oblique, steep, -c["grasp_confidence"], -(c["pair_score"] or 0.0),
+    # a part with a neighbour lying over it: lifting it drags the neighbour or slips out
+    covered = c.pop("_covered", 0.0) > cfg.max_covered_fraction
+    # A on a hole whose ring is occluded across (open_ring_fallback): after closed rings
+    open_ring = c.pop("_open_ring", False)
+    return (blocked, open_ring, covered, tilted, oblique, steep, -c["grasp_confidence"], -(c["pair_score"] or 0.0),
             c["action_index"])
 
 

@@ -184,7 +184,10 @@ def test_an_open_ring_gives_no_action_region_unless_its_hole_mask_is_used():
     cut[rows[len(rows) // 2] - 2 : rows[len(rows) // 2] + 2, :] = False
     broken = [dict(m, mask=cut) if m is ring else m for m in masks]
     with pytest.raises(UserError, match="no action region"):
-        estimate(depth, K, broken, EstimatorConfig())
+        estimate(depth, K, broken, EstimatorConfig(open_ring_fallback=False))
+    # by default the hole mask still gives a candidate, a last resort (open_ring_fallback)
+    c = estimate(depth, K, broken, EstimatorConfig())["candidates"][0]
+    assert np.linalg.norm(np.array(c["A"]["position_cam"]) - ROD.big_centre) < 1.5e-3
     on = EstimatorConfig(action_from_masks=True)
     c = estimate(depth, K, broken, on)["candidates"][0]
     assert np.linalg.norm(np.array(c["A"]["position_cam"]) - ROD.big_centre) < 1.5e-3
@@ -428,6 +431,49 @@ def test_rank_puts_blocked_then_tilted_then_oblique_then_leaning_grasps_after_th
     order = sorted(cands, key=lambda k: rank_key(cands[k], cfg))
     assert order == ["best", "turn ok", "weak", "leaning", "oblique", "tilted", "blocked"]
     assert "_view_cos" not in cands["best"]["G"] and "_path_hits" not in cands["best"]["G"]
+
+
+def test_rank_puts_grasps_on_covered_parts_and_open_rings_after_the_rest_but_before_blocked():
+    from estimator.config import EstimatorConfig
+    from estimator.estimate import rank_key
+
+    cfg = EstimatorConfig()
+
+    def cand(conf, covered=0.0, open_ring=False, hits=0, tilt=0.0):
+        return {"G": {"_view_cos": 1.0, "_path_hits": hits, "turn_rad": 0.0, "reorient_deg": tilt},
+                "_covered": covered, "_open_ring": open_ring,
+                "grasp_confidence": conf, "pair_score": 1.0, "action_index": 0}
+
+    cands = {"clear": cand(0.3), "covered": cand(0.9, covered=0.1), "tilted": cand(0.8, tilt=10.0),
+             "barely": cand(0.5, covered=0.01), "open ring": cand(0.99, open_ring=True),
+             "blocked": cand(1.0, hits=2)}
+    order = sorted(cands, key=lambda k: rank_key(cands[k], cfg))
+    assert order == ["barely", "clear", "tilted", "covered", "open ring", "blocked"]
+    assert all("_covered" not in c and "_open_ring" not in c for c in cands.values())
+    off = EstimatorConfig(max_covered_fraction=1.0)
+    a, b = cand(0.9, covered=0.5), cand(0.3)
+    assert rank_key(a, off) < rank_key(b, off)
+
+
+def test_covered_fraction_sees_a_neighbour_lying_over_the_part():
+    from estimator.estimate import covered_fraction
+
+    cfg = EstimatorConfig()
+    depth = np.full((120, 160), 0.75, np.float32)  # the bin floor
+    part = np.zeros(depth.shape, bool)
+    part[40:80, 30:130] = True
+    depth[part] = 0.70  # a bar lying on the floor, 5 cm up
+    assert covered_fraction(part, depth, K, cfg) == 0.0  # the top of the pile
+    # a second bar across it, 2 cm higher: where it lies over the bar the bar is hidden,
+    # and its outline borders something nearer the camera
+    depth[20:100, 70:84] = 0.68
+    hidden = part & ~((np.arange(160) >= 70) & (np.arange(160) < 84))[None, :]
+    f = covered_fraction(hidden, depth, K, cfg)
+    assert 0.05 < f < 0.3
+    # the same neighbour 5 mm (under cover_dz_m) nearer: lying beside it, not over it
+    depth[20:100, 70:84] = 0.695
+    assert covered_fraction(hidden, depth, K, cfg) == 0.0
+    assert covered_fraction(np.zeros_like(part), depth, K, cfg) == 0.0
 
 
 def test_a_failed_grasp_is_not_found_again_where_the_robot_is_told_to_avoid():

@@ -36,6 +36,10 @@ approach_inlier_m: 0.002  # top-face inliers of the RANSAC plane giving G's appr
 same_object_fraction: 0.5 # object_recog: share of a region inside one object mask
 max_tilt_deg: 60.0        # action regions seen more obliquely (normal vs view ray) are left out
 action_from_masks: false  # true: hole masks where no ring encloses a hole (a model filling it in) become action regions
+open_ring_fallback: true  # without action_from_masks: such holes (a ring occluded across) still give candidates, after every closed-ring one
+max_covered_fraction: 0.02  # grasps on a part with more of its outline under a nearer surface (a neighbour on it) come after the others; 1 = off
+cover_dz_m: 0.008         # ... nearer by at least this
+cover_band_m: 0.005       # ... looked for this far outside the part's outline
 prefer_approach_tilt_deg: 25.0  # grasps leaning more from the view ray are chosen last (Graspability checks along the view); 90 = off
 prefer_max_turn_deg: 25.0  # grasps whose pads must turn the bar more than this to square it (oblique fallback jaw) are chosen after the others; 90 = off
 path_check: true        # 3D check of the open gripper's path (pre-grasp -> grasp) against the depth image and bin; blocked grasps last
