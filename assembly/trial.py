@@ -10,8 +10,10 @@ happens; the trial only watches and names the first thing that went wrong:
 ``approach_collision``      the gripper hit the bin/floor, pushed the pile harder than
                             ``approach_force_limit_n``, or could not reach the grasp pose
 ``missed_grasp``            no part between both pads after closing (gap closed, or no part
-                            touching both pads)
-``tangled_lift``            another part rose with the lift (``tangle_rise_m``), or the wrist
+                            touching both pads; the robot sees the latter only when the
+                            wrist weighs less than ``payload_min_ratio`` parts after the lift)
+``tangled_lift``            another part rose with the lift (``tangle_rise_m``) and still
+                            touches the part or the gripper (``tangle_contact``), or the wrist
                             weighed more than ``payload_ratio`` parts and put it back, or
                             the wrist felt more than ``lift_force_limit_n`` during the lift
 ``slip_or_drop``            the part moved in the grip beyond ``slip_tol_m`` or fell
@@ -99,6 +101,10 @@ class TrialConfig:
     hold_s: float = 0.2
     slip_tol_m: float = 0.01
     tangle_rise_m: float = 0.03
+    # a neighbour that rose counts as lifted along only while it still touches the part or
+    # the gripper at the end of the hold (dragged along); one knocked up that fell or slid
+    # away from it does not. false: any neighbour that rose (rounds 1-6)
+    tangle_contact: bool = True
     carry_height_m: float = 0.08  # A above the shaft top while carrying
     hover_m: float = 0.04  # A above the shaft top where the slow insertion starts (A is on the
     # ring's top face: the ring's underside, up to 2 cm lower, must clear the shaft there)
@@ -130,6 +136,10 @@ class TrialConfig:
     # another part hanging on it; the robot puts it back, backs out and tries again.
     # null: no wrist check (a tangle is found only when the trial judges it)
     payload_ratio: float | None = 1.5
+    # ... and less than this many times the part's weight is nothing held (the fingers
+    # stopped on something that is not between both pads, or the part fell out in the
+    # lift): the robot puts back what it may hold, backs out and tries again. null: no check
+    payload_min_ratio: float | None = 0.5
     # the wrist during the lift: a force this far (N, any direction) from its reading when
     # the lift began is the part caught on the pile (a protective stop, as the approach's);
     # the robot stops, puts the part back, backs out and tries again. null: no check
@@ -142,6 +152,9 @@ class TrialConfig:
     def __post_init__(self):
         if not 1e-4 <= self.timestep_s <= 0.02:
             raise ValueError(f"trial.timestep_s: {self.timestep_s} out of range [1e-4, 0.02]")
+        if self.payload_min_ratio is not None and not (
+                0 <= self.payload_min_ratio < (self.payload_ratio or math.inf)):
+            raise ValueError("trial.payload_min_ratio: must be >= 0 and below payload_ratio (or null)")
         if self.clear_height_m < 0:
             raise ValueError(f"trial.clear_height_m: must be >= 0, got {self.clear_height_m}")
         if self.shaft_xy_m is not None and len(self.shaft_xy_m) != 2:
@@ -497,8 +510,22 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
         res.detail = ("the fingers closed on nothing" if g.gap() < cfg.min_gap_m
                       else "no part between both pads")
         # the finger position says the gripper closed on nothing; a gap held open by
-        # something other than a part between both pads is not visible to the robot
-        return _retreat(t, res, T_pre, gap) if g.gap() < cfg.min_gap_m else res
+        # something other than a part between both pads is not visible to the robot: it
+        # lifts, and only the wrist's weighing at the top of the lift can tell
+        if g.gap() < cfg.min_gap_m:
+            return _retreat(t, res, T_pre, gap)
+        T_g0 = g.pose()
+        T_lift = T_g0.copy()
+        T_lift[2, 3] += cfg.lift_m
+        t.move(T_lift, cfg.lift_speed_m_s)
+        load_kg = _weigh(t)
+        light = cfg.payload_min_ratio is not None and load_kg < cfg.payload_min_ratio * t.part_mass_kg
+        heavy = cfg.payload_ratio is not None and load_kg > cfg.payload_ratio * t.part_mass_kg
+        res.detail += f"; the wrist weighed {1000 * load_kg:.0f} g (the part: {1000 * t.part_mass_kg:.0f} g)"
+        if light or heavy:  # the robot sees it holds nothing (or too much): back, try again
+            t.move(T_g0, cfg.lift_speed_m_s)
+            return _retreat(t, res, T_pre, gap)
+        return res
     pid = min(held, key=lambda k: np.linalg.norm(t.part_pose(k)[:3, 3] - g_pos))
     res.grasped_part = pid
     T_g0 = g.pose()
@@ -550,14 +577,16 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
                       f"into the lift (a protective stop)")
         t.move(T_g0, cfg.lift_speed_m_s)  # put it back where it was taken, open, back out
         return _retreat(t, res, T_pre, gap)
-    fz = []
-    for _ in range(int(round(cfg.hold_s / dt))):
-        t.step(1)
-        fz.append(t.pb.getConstraintState(g.constraint, physicsClientId=t.cid)[2])
+    load_kg = _weigh(t)
     record("lift")
-    load_kg = float(np.mean(fz)) / 9.81 - (gcfg.palm_mass_kg + 2 * gcfg.finger_mass_kg)
     heavy = cfg.payload_ratio is not None and load_kg > cfg.payload_ratio * t.part_mass_kg
-    risen = [k for k in z0 if t.part_pose(k)[2, 3] - z0[k] > cfg.tangle_rise_m]
+    def dragged(k: int) -> bool:
+        b = t.bodies[k]
+        return bool(t.pb.getContactPoints(bodyA=b, bodyB=t.bodies[pid], physicsClientId=t.cid)
+                    or t.pb.getContactPoints(bodyA=b, bodyB=g.body, physicsClientId=t.cid))
+
+    risen = [k for k in z0 if t.part_pose(k)[2, 3] - z0[k] > cfg.tangle_rise_m
+             and (not cfg.tangle_contact or dragged(k))]
     if risen or heavy:
         res.reason = "tangled_lift"
         res.detail = (("lifted along: " + ", ".join(f"part {k}" for k in risen) + "; ") if risen else "")
@@ -571,6 +600,12 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
         return res
     if slipped() or not (t.parts_touching(0) & t.parts_touching(1)) & {pid}:
         res.reason = "slip_or_drop"
+        if cfg.payload_min_ratio is not None and load_kg < cfg.payload_min_ratio * t.part_mass_kg:
+            # it fell out in the lift: the wrist weighs nothing, the robot tries again
+            res.detail = (f"the wrist weighed {1000 * load_kg:.0f} g after the lift "
+                          f"(the part: {1000 * t.part_mass_kg:.0f} g)")
+            t.move(T_g0, cfg.lift_speed_m_s)
+            return _retreat(t, res, T_pre, gap)
         return res
     t.drop_others(pid)  # the pile has had its say; carrying and inserting involve the part only
 
@@ -737,6 +772,17 @@ def _shaft_clearance(g: Gripper, T_move: np.ndarray, top: np.ndarray, radius_m: 
         if near.any():
             best = min(best, float(pts[near, 2].min() - top[2]))
     return best
+
+
+def _weigh(t: _Trial) -> float:
+    """Hold still for ``hold_s`` and weigh: the wrist's mean vertical force over the hold
+    (the arm constraint's, a wrist force sensor) as kg, less the gripper's own mass."""
+    cfg, gcfg = t.cfg, t.cfg.gripper
+    fz = []
+    for _ in range(int(round(cfg.hold_s / cfg.timestep_s))):
+        t.step(1)
+        fz.append(float(_wrist_f(t)[2]))
+    return float(np.mean(fz)) / 9.81 - (gcfg.palm_mass_kg + 2 * gcfg.finger_mass_kg)
 
 
 def _wrist_f(t: _Trial) -> np.ndarray:

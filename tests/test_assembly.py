@@ -186,9 +186,41 @@ def test_the_wrist_weighs_the_lift_and_puts_back_a_load_heavier_than_the_part(ro
     assert res.success and res.pile_after is None
     # a robot that expects a quarter of the rod's weight reads it as a tangle: it lowers the
     # rod back, opens and backs out, handing the pile back for another attempt
-    res = run_trial(scene, est, TrialConfig(payload_ratio=0.25))
+    res = run_trial(scene, est, TrialConfig(payload_ratio=0.25, payload_min_ratio=0.1))
     assert res.reason == "tangled_lift" and "wrist weighed" in res.detail
     assert np.linalg.norm(res.pile_after[1][:3, 3] - T[:3, 3]) < 0.01
+
+
+def test_a_part_that_slides_out_of_the_grip_is_weighed_as_nothing_and_handed_back(rod):
+    part, scene, T, top = rod
+    x_bar, _, a_world = _bar_and_ring(part, T)
+    est = _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], a_world)
+    # a rod of 5.8 kg: 40 N a pad cannot hold it, it slides out of the pads in the lift
+    heavy = dict(part_density_kg_m3=2e5, lift_force_limit_n=None)
+    res = run_trial(scene, est, TrialConfig(**heavy))
+    assert res.reason == "slip_or_drop" and "wrist weighed" in res.detail
+    # the robot knows it holds nothing: it backs out and hands the pile back for another try
+    assert res.pile_after is not None
+    # a robot without the check (payload_min_ratio: null) does not notice
+    blind = run_trial(scene, est, TrialConfig(payload_min_ratio=None, **heavy))
+    assert blind.reason == "slip_or_drop" and blind.pile_after is None
+    with pytest.raises(ValueError, match="payload_min_ratio"):
+        TrialConfig(payload_min_ratio=2.0)
+
+
+def test_a_neighbour_lying_across_the_part_is_lifted_along_and_is_a_tangle(rod):
+    part, scene, T, top = rod
+    x_bar, _, a_world = _bar_and_ring(part, T)
+    small = part.region("small_end_hole").hole
+    lo = np.asarray(part.mesh.bounds)[0]
+    T2 = np.eye(4)
+    T2[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]  # across the first rod
+    T2[:3, 3] = [small.centre[0], 0.0, top - lo[2] + 2e-4]  # lying on its small-end ring
+    two = TrialScene(part, scene.collision_obj, [(1, T), (2, T2)], scene.bin)
+    res = run_trial(two, _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], a_world), TrialConfig())
+    # it rises with the part, still on it (tangle_contact), and the wrist weighs both
+    assert res.reason == "tangled_lift" and "lifted along: part 2" in res.detail
+    assert res.pile_after is not None  # the wrist saw it: put back, another attempt
 
 
 def test_a_hole_landing_on_the_shafts_rim_is_found_by_the_force_controlled_spiral(rod):
