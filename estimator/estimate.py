@@ -394,16 +394,16 @@ def covered_fraction(mask: np.ndarray, depth: np.ndarray, K, cfg: EstimatorConfi
     import cv2
 
     mask = np.asarray(mask, dtype=bool)
-    box = bbox_of(mask)
-    if box is None:
+    x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+    if w == 0 or h == 0:
         return 0.0
-    z = float(np.median(depth[mask & (depth > 0)])) if (mask & (depth > 0)).any() else 0.0
-    if z <= 0:
+    seen = depth[y : y + h, x : x + w][mask[y : y + h, x : x + w]]
+    seen = seen[seen > 0]
+    if len(seen) == 0:
         return 0.0
-    px = max(1, int(round(cfg.cover_band_m * float(K[0, 0]) / z)))
-    r0, r1, c0, c1 = box
-    r0, c0 = max(r0 - px, 0), max(c0 - px, 0)
-    r1, c1 = min(r1 + px, mask.shape[0]), min(c1 + px, mask.shape[1])
+    px = max(1, int(round(cfg.cover_band_m * float(K[0, 0]) / float(np.median(seen)))))
+    r0, c0 = max(y - px, 0), max(x - px, 0)
+    r1, c1 = min(y + h + px, mask.shape[0]), min(x + w + px, mask.shape[1])
     m, d = mask[r0:r1, c0:c1], depth[r0:r1, c0:c1].astype(np.float32)
     kernel = np.ones((2 * px + 1, 2 * px + 1), np.uint8)
     band = (cv2.dilate(m.astype(np.uint8), kernel) > 0) & ~m
@@ -420,7 +420,7 @@ def _action_params(point, T_world_cam):
     return out
 
 
-def function_regions(depth, K, masks, cfg: EstimatorConfig):
+def function_regions(depth, K, masks, cfg: EstimatorConfig, open_rings: bool = True):
     """Grasping and action regions of the function masks (4.2.2, 4.2.3).
 
     Returns ``(grasping: list[Region], action: list[Region])``. Action regions are the
@@ -430,7 +430,9 @@ def function_regions(depth, K, masks, cfg: EstimatorConfig):
     over it -- a model's ring mask with its hole filled in, or a ring occluded across --
     then measured like a detected hole on the ring around it. Unrefined ``action``
     masks (a bolt's shank) are used directly. ``cfg.action_classes`` keeps the classes
-    to assemble (a refined class only).
+    to assemble (a refined class only). ``open_rings``: False leaves out the regions of
+    ``open_ring_fallback`` (the hole masks no ring encloses), which ``open_ring_regions``
+    then makes from the returned lists' ``pending`` attribute.
     """
     keep_cls = set(cfg.action_classes)
     grasping, action = [], []
@@ -468,17 +470,46 @@ def function_regions(depth, K, masks, cfg: EstimatorConfig):
             r = surface_region(i, fn, cls, mask, depth, K, cfg.min_region_px, part, score)
             if r is not None:
                 action.append(r)
-    if cfg.action_from_masks or cfg.open_ring_fallback:
-        for i in pending:
-            r = _hole_from_mask(i, masks[i], rings, hole_masks, depth, K, cfg)
-            if r is not None:
-                if not cfg.action_from_masks:
-                    r.extra["open_ring"] = True  # a last resort (rank_key)
-                action.append(r)
+    if cfg.action_from_masks or (cfg.open_ring_fallback and open_rings):
+        action += _from_hole_masks(pending, masks, rings, hole_masks, depth, K, cfg)
+    action = _visible(action, cfg)
+    if not open_rings:
+        action = _Pending(action)
+        action.pending = (pending, masks, rings, hole_masks)
+    return grasping, action
+
+
+class _Pending(list):
+    """A list of action regions that remembers what ``open_ring_regions`` needs."""
+
+    pending: tuple = ()
+
+
+def _visible(action: list, cfg: EstimatorConfig) -> list:
     if cfg.max_tilt_deg < 90:
         cos_max = np.cos(np.radians(cfg.max_tilt_deg))
         action = [x for x in action if _view_cos(x.action_point, x.normal) >= cos_max]
-    return grasping, action
+    return action
+
+
+def _from_hole_masks(pending, masks, rings, hole_masks, depth, K, cfg) -> list[Region]:
+    out = []
+    for i in pending:
+        r = _hole_from_mask(i, masks[i], rings, hole_masks, depth, K, cfg)
+        if r is not None:
+            if not cfg.action_from_masks:
+                r.extra["open_ring"] = True  # a last resort (rank_key)
+            out.append(r)
+    return out
+
+
+def open_ring_regions(action, depth, K, cfg: EstimatorConfig) -> list[Region]:
+    """The ``open_ring_fallback`` action regions left out of ``function_regions(...,
+    open_rings=False)``'s ``action`` list; [] when the fallback is off or already used."""
+    if not cfg.open_ring_fallback or cfg.action_from_masks or not getattr(action, "pending", ()):
+        return []
+    pending, masks, rings, hole_masks = action.pending
+    return _visible(_from_hole_masks(pending, masks, rings, hole_masks, depth, K, cfg), cfg)
 
 
 def _hole_from_mask(i, m, rings, hole_masks, depth, K, cfg) -> Region | None:
@@ -533,12 +564,15 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
             "weights.w3: object_recog needs object masks (an objects model or --oracle); "
             "set weights.w3: 0 or give object masks"
         )
-    grasping, action = function_regions(depth, K, masks, cfg)
+    grasping, action = function_regions(depth, K, masks, cfg, open_rings=False)
     if not grasping:
         raise UserError(
             "masks: no grasping region (none, or all smaller than min_region_px); "
             "G needs at least one 'grasping' mask"
         )
+    if not action:
+        # no closed ring at all: the open rings' holes are all there is
+        action = open_ring_regions(action, depth, K, cfg)
     if not action:
         raise UserError(
             "masks: no action region: no action_assist ring encloses a hole and no action mask "
@@ -553,53 +587,63 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
     peaks: dict[int, GraspPeak | None] = {}
     hints: dict[int, tuple | None] = {}
     cands = []
-    for j, x in enumerate(action):
-        obj_x = _object_of(x, objects, cfg.same_object_fraction) if use_obj else None
-        x_pts = x.edge if len(x.edge) else x.points
-        # eq. 2 over every grasping region y; the nearest-point search runs nearest
-        # first and stops once a region's best possible score (its bounding boxes'
-        # distance) cannot beat the best so far
-        lb = _box_distances(x_pts, boxes)
-        order = np.argsort(lb, kind="stable") if w.w2 > 0 else np.arange(len(grasping))
-        scores = np.full(len(grasping), -np.inf)
-        best = -np.inf
-        for i in order:
-            y = grasping[i]
-            if w.w2 > 0 and max(w.w1, 0) + w.w2 * (1 - lb[i]) + max(w.w3, 0) < best:
+    # A on an open ring (open_ring_fallback) is a last resort: those candidates are made only
+    # when no candidate on a closed ring has a clear path (it saves their Graspability)
+    closed = [(j, x) for j, x in enumerate(action) if not x.extra.get("open_ring")]
+    opened = [(j, x) for j, x in enumerate(action) if x.extra.get("open_ring")]
+    for batch in (closed, opened):
+        if batch is opened:
+            if any(c["G"]["_path_hits"] == 0 for c in cands):
                 break
-            _, _, dist = geometry.nearest_points(x_pts, None, trees[i])
-            same = obj_g is not None and obj_x is not None and obj_g[i] == obj_x
-            scores[i] = geometry.pair_score(x.normal, y.normal, dist, same, w.w1, w.w2, w.w3)
-            best = max(best, scores[i])
-        i = int(np.argmax(scores))
-        if i not in peaks:
-            g = grasping[i]
-            hints[i] = across_jaw(g.points, K, cfg)
-            peaks[i] = _clear_grasp(depth, K, g.mask, cfg, g.bbox, hints[i], T_world_cam, keep)
-        peak, G = peaks[i]
-        if peak is None:
-            log.info("action region %d: its grasping region %d has no graspable position", j, i)
-            continue
-        y = grasping[i]
-        part = y.part_id
-        if part is None and obj_g is not None and obj_g[i] is not None:
-            part = objects[obj_g[i]].get("part_id")
-        # the part's mask: its object mask where object recognition gives it, else the
-        # grasping region and the action region's ring
-        whole = objects[obj_g[i]]["mask"] if obj_g is not None and obj_g[i] is not None else y.mask | x.support
-        cands.append(
-            {
-                "_covered": covered_fraction(whole, depth, K, cfg),
-                "_open_ring": bool(x.extra.get("open_ring")),
-                "G": dict(G),
-                "A": _action_params(x.action_point, T_world_cam),
-                "pair_score": round(float(scores[i]), 6),
-                "grasp_confidence": round(float(peak.confidence), 6),
-                "grasping_index": y.index,
-                "action_index": x.index,
-                "part_id": part,
-            }
-        )
+            n = len(action)
+            batch = batch + list(enumerate(open_ring_regions(action, depth, K, cfg), start=n))
+        for j, x in batch:
+            obj_x = _object_of(x, objects, cfg.same_object_fraction) if use_obj else None
+            x_pts = x.edge if len(x.edge) else x.points
+            # eq. 2 over every grasping region y; the nearest-point search runs nearest
+            # first and stops once a region's best possible score (its bounding boxes'
+            # distance) cannot beat the best so far
+            lb = _box_distances(x_pts, boxes)
+            order = np.argsort(lb, kind="stable") if w.w2 > 0 else np.arange(len(grasping))
+            scores = np.full(len(grasping), -np.inf)
+            best = -np.inf
+            for i in order:
+                y = grasping[i]
+                if w.w2 > 0 and max(w.w1, 0) + w.w2 * (1 - lb[i]) + max(w.w3, 0) < best:
+                    break
+                _, _, dist = geometry.nearest_points(x_pts, None, trees[i])
+                same = obj_g is not None and obj_x is not None and obj_g[i] == obj_x
+                scores[i] = geometry.pair_score(x.normal, y.normal, dist, same, w.w1, w.w2, w.w3)
+                best = max(best, scores[i])
+            i = int(np.argmax(scores))
+            if i not in peaks:
+                g = grasping[i]
+                hints[i] = across_jaw(g.points, K, cfg)
+                peaks[i] = _clear_grasp(depth, K, g.mask, cfg, g.bbox, hints[i], T_world_cam, keep)
+            peak, G = peaks[i]
+            if peak is None:
+                log.info("action region %d: its grasping region %d has no graspable position", j, i)
+                continue
+            y = grasping[i]
+            part = y.part_id
+            if part is None and obj_g is not None and obj_g[i] is not None:
+                part = objects[obj_g[i]].get("part_id")
+            # the part's mask: its object mask where object recognition gives it, else the
+            # grasping region and the action region's ring
+            whole = objects[obj_g[i]]["mask"] if obj_g is not None and obj_g[i] is not None else y.mask | x.support
+            cands.append(
+                {
+                    "_covered": covered_fraction(whole, depth, K, cfg),
+                    "_open_ring": bool(x.extra.get("open_ring")),
+                    "G": dict(G),
+                    "A": _action_params(x.action_point, T_world_cam),
+                    "pair_score": round(float(scores[i]), 6),
+                    "grasp_confidence": round(float(peak.confidence), 6),
+                    "grasping_index": y.index,
+                    "action_index": x.index,
+                    "part_id": part,
+                }
+            )
     return cands
 
 
