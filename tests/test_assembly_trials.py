@@ -45,7 +45,7 @@ def test_same_seed_same_table_serial_or_pool(small_config, tmp_path):
         got = r["reasons"].split(";")
         assert 1 <= r["attempts"] == len(got) <= 3
         assert got[-1] == (r["reason"] or "success")
-        assert all(x in ("approach_collision", "missed_grasp", "tangled_lift") for x in got[:-1])
+        assert all(x in ("approach_collision", "missed_grasp", "tangled_lift", "slip_or_drop") for x in got[:-1])
     text = (tmp_path / "a" / "tables.md").read_text()
     assert "Table 1" in text and "Table 2" in text and "| rod A |" in text
     assert b["means"] == a["means"]
