@@ -523,8 +523,7 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
         heavy = cfg.payload_ratio is not None and load_kg > cfg.payload_ratio * t.part_mass_kg
         res.detail += f"; the wrist weighed {1000 * load_kg:.0f} g (the part: {1000 * t.part_mass_kg:.0f} g)"
         if light or heavy:  # the robot sees it holds nothing (or too much): back, try again
-            t.move(T_g0, cfg.lift_speed_m_s)
-            return _retreat(t, res, T_pre, gap)
+            return _retreat(t, res, T_pre, gap, put_back=T_g0)
         return res
     pid = min(held, key=lambda k: np.linalg.norm(t.part_pose(k)[:3, 3] - g_pos))
     res.grasped_part = pid
@@ -575,8 +574,7 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
         res.reason = "tangled_lift"
         res.detail = (f"the wrist felt {felt[0]:.0f} N {1000 * (g.pose()[2, 3] - T_g0[2, 3]):.0f} mm "
                       f"into the lift (a protective stop)")
-        t.move(T_g0, cfg.lift_speed_m_s)  # put it back where it was taken, open, back out
-        return _retreat(t, res, T_pre, gap)
+        return _retreat(t, res, T_pre, gap, put_back=T_g0)  # put it back where it was taken, open, back out
     load_kg = _weigh(t)
     record("lift")
     heavy = cfg.payload_ratio is not None and load_kg > cfg.payload_ratio * t.part_mass_kg
@@ -592,8 +590,7 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
         res.detail = (("lifted along: " + ", ".join(f"part {k}" for k in risen) + "; ") if risen else "")
         res.detail += f"the wrist weighed {1000 * load_kg:.0f} g (the part: {1000 * t.part_mass_kg:.0f} g)"
         if heavy:  # put it back where it was taken, open, back out
-            t.move(T_g0, cfg.lift_speed_m_s)
-            return _retreat(t, res, T_pre, gap)
+            return _retreat(t, res, T_pre, gap, put_back=T_g0)
         return res
     if t.shaft_touched:
         res.reason = "gripper_shaft_collision"
@@ -604,8 +601,7 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
             # it fell out in the lift: the wrist weighs nothing, the robot tries again
             res.detail = (f"the wrist weighed {1000 * load_kg:.0f} g after the lift "
                           f"(the part: {1000 * t.part_mass_kg:.0f} g)")
-            t.move(T_g0, cfg.lift_speed_m_s)
-            return _retreat(t, res, T_pre, gap)
+            return _retreat(t, res, T_pre, gap, put_back=T_g0)
         return res
     t.drop_others(pid)  # the pile has had its say; carrying and inserting involve the part only
 
@@ -744,10 +740,14 @@ def _turn_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(axis / s * math.atan2(s, c)).as_matrix()
 
 
-def _retreat(t: _Trial, res: TrialResult, T_pre: np.ndarray, gap_m: float) -> TrialResult:
-    """Open to ``gap_m``, back out to ``T_pre`` (unmonitored, force-bounded as always), take
-    the gripper away and let the pile settle; ``res.pile_after`` gets every part's pose."""
+def _retreat(t: _Trial, res: TrialResult, T_pre: np.ndarray, gap_m: float,
+             put_back: np.ndarray | None = None) -> TrialResult:
+    """Lower what is held back to ``put_back`` (the grasp pose) when given, open to
+    ``gap_m``, back out to ``T_pre`` (unmonitored, force-bounded as always), take the gripper
+    away and let the pile settle; ``res.pile_after`` gets every part's pose."""
     pb, g = t.pb, t.grip
+    if put_back is not None:
+        t.move(put_back, t.cfg.lift_speed_m_s)
     g.hold_fingers(g.q_for_gap(gap_m))
     t.step(int(0.3 / t.cfg.timestep_s))
     t.move(T_pre, t.cfg.approach_speed_m_s)

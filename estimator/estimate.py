@@ -420,7 +420,7 @@ def _action_params(point, T_world_cam):
     return out
 
 
-def function_regions(depth, K, masks, cfg: EstimatorConfig, open_rings: bool = True):
+def function_regions(depth, K, masks, cfg: EstimatorConfig):
     """Grasping and action regions of the function masks (4.2.2, 4.2.3).
 
     Returns ``(grasping: list[Region], action: list[Region])``. Action regions are the
@@ -430,10 +430,20 @@ def function_regions(depth, K, masks, cfg: EstimatorConfig, open_rings: bool = T
     over it -- a model's ring mask with its hole filled in, or a ring occluded across --
     then measured like a detected hole on the ring around it. Unrefined ``action``
     masks (a bolt's shank) are used directly. ``cfg.action_classes`` keeps the classes
-    to assemble (a refined class only). ``open_rings``: False leaves out the regions of
-    ``open_ring_fallback`` (the hole masks no ring encloses), which ``open_ring_regions``
-    then makes from the returned lists' ``pending`` attribute.
+    to assemble (a refined class only). Without ``action_from_masks``,
+    ``open_ring_fallback`` adds those hole masks' regions too, marked
+    ``extra["open_ring"]``.
     """
+    grasping, action, pending = _regions(depth, K, masks, cfg)
+    if cfg.action_from_masks or cfg.open_ring_fallback:
+        action = action + _from_hole_masks(pending, depth, K, cfg)
+    return grasping, _visible(action, cfg)
+
+
+def _regions(depth, K, masks, cfg: EstimatorConfig):
+    """``function_regions`` without the regions of hole masks no ring encloses and without
+    the view filter: ``(grasping, action, pending)``, ``pending`` what ``_from_hole_masks``
+    needs for those."""
     keep_cls = set(cfg.action_classes)
     grasping, action = [], []
     rings: list[tuple[int, np.ndarray, str | None]] = []
@@ -470,19 +480,7 @@ def function_regions(depth, K, masks, cfg: EstimatorConfig, open_rings: bool = T
             r = surface_region(i, fn, cls, mask, depth, K, cfg.min_region_px, part, score)
             if r is not None:
                 action.append(r)
-    if cfg.action_from_masks or (cfg.open_ring_fallback and open_rings):
-        action += _from_hole_masks(pending, masks, rings, hole_masks, depth, K, cfg)
-    action = _visible(action, cfg)
-    if not open_rings:
-        action = _Pending(action)
-        action.pending = (pending, masks, rings, hole_masks)
-    return grasping, action
-
-
-class _Pending(list):
-    """A list of action regions that remembers what ``open_ring_regions`` needs."""
-
-    pending: tuple = ()
+    return grasping, action, (pending, masks, rings, hole_masks)
 
 
 def _visible(action: list, cfg: EstimatorConfig) -> list:
@@ -492,7 +490,10 @@ def _visible(action: list, cfg: EstimatorConfig) -> list:
     return action
 
 
-def _from_hole_masks(pending, masks, rings, hole_masks, depth, K, cfg) -> list[Region]:
+def _from_hole_masks(pending, depth, K, cfg) -> list[Region]:
+    """Action regions of the hole masks no ring encloses (``_regions``' ``pending``),
+    marked ``extra["open_ring"]`` unless ``action_from_masks`` makes them first-class."""
+    pending, masks, rings, hole_masks = pending
     out = []
     for i in pending:
         r = _hole_from_mask(i, masks[i], rings, hole_masks, depth, K, cfg)
@@ -501,15 +502,6 @@ def _from_hole_masks(pending, masks, rings, hole_masks, depth, K, cfg) -> list[R
                 r.extra["open_ring"] = True  # a last resort (rank_key)
             out.append(r)
     return out
-
-
-def open_ring_regions(action, depth, K, cfg: EstimatorConfig) -> list[Region]:
-    """The ``open_ring_fallback`` action regions left out of ``function_regions(...,
-    open_rings=False)``'s ``action`` list; [] when the fallback is off or already used."""
-    if not cfg.open_ring_fallback or cfg.action_from_masks or not getattr(action, "pending", ()):
-        return []
-    pending, masks, rings, hole_masks = action.pending
-    return _visible(_from_hole_masks(pending, masks, rings, hole_masks, depth, K, cfg), cfg)
 
 
 def _hole_from_mask(i, m, rings, hole_masks, depth, K, cfg) -> Region | None:
@@ -564,15 +556,20 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
             "weights.w3: object_recog needs object masks (an objects model or --oracle); "
             "set weights.w3: 0 or give object masks"
         )
-    grasping, action = function_regions(depth, K, masks, cfg, open_rings=False)
+    grasping, action, pending = _regions(depth, K, masks, cfg)
+    if cfg.action_from_masks:
+        action = action + _from_hole_masks(pending, depth, K, cfg)
+    action = _visible(action, cfg)
+    # A on an open ring (open_ring_fallback) is a last resort: those regions are made only
+    # when no candidate on a closed ring has a clear path (it saves their Graspability)
+    fallback = cfg.open_ring_fallback and not cfg.action_from_masks
     if not grasping:
         raise UserError(
             "masks: no grasping region (none, or all smaller than min_region_px); "
             "G needs at least one 'grasping' mask"
         )
-    if not action:
-        # no closed ring at all: the open rings' holes are all there is
-        action = open_ring_regions(action, depth, K, cfg)
+    if fallback and not action:  # no closed ring at all: the open rings are all there is
+        action, fallback = _visible(_from_hole_masks(pending, depth, K, cfg), cfg), False
     if not action:
         raise UserError(
             "masks: no action region: no action_assist ring encloses a hole and no action mask "
@@ -587,16 +584,8 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
     peaks: dict[int, GraspPeak | None] = {}
     hints: dict[int, tuple | None] = {}
     cands = []
-    # A on an open ring (open_ring_fallback) is a last resort: those candidates are made only
-    # when no candidate on a closed ring has a clear path (it saves their Graspability)
-    closed = [(j, x) for j, x in enumerate(action) if not x.extra.get("open_ring")]
-    opened = [(j, x) for j, x in enumerate(action) if x.extra.get("open_ring")]
-    for batch in (closed, opened):
-        if batch is opened:
-            if any(c["G"]["_path_hits"] == 0 for c in cands):
-                break
-            n = len(action)
-            batch = batch + list(enumerate(open_ring_regions(action, depth, K, cfg), start=n))
+    batch = list(enumerate(action))
+    while batch:
         for j, x in batch:
             obj_x = _object_of(x, objects, cfg.same_object_fraction) if use_obj else None
             x_pts = x.edge if len(x.edge) else x.points
@@ -644,6 +633,10 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
                     "part_id": part,
                 }
             )
+        batch = []
+        if fallback and not any(c["G"]["_path_hits"] == 0 for c in cands):
+            batch = list(enumerate(_visible(_from_hole_masks(pending, depth, K, cfg), cfg), start=len(action)))
+            fallback = False
     return cands
 
 
