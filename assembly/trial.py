@@ -519,10 +519,8 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
         T_lift[2, 3] += cfg.lift_m
         t.move(T_lift, cfg.lift_speed_m_s)
         load_kg = _weigh(t)
-        light = cfg.payload_min_ratio is not None and load_kg < cfg.payload_min_ratio * t.part_mass_kg
-        heavy = cfg.payload_ratio is not None and load_kg > cfg.payload_ratio * t.part_mass_kg
-        res.detail += f"; the wrist weighed {1000 * load_kg:.0f} g (the part: {1000 * t.part_mass_kg:.0f} g)"
-        if light or heavy:  # the robot sees it holds nothing (or too much): back, try again
+        res.detail += "; " + _weighed(t, load_kg)
+        if _light(t, load_kg) or _heavy(t, load_kg):  # the robot sees it holds nothing (or too much): back, try again
             return _retreat(t, res, T_pre, gap, put_back=T_g0)
         return res
     pid = min(held, key=lambda k: np.linalg.norm(t.part_pose(k)[:3, 3] - g_pos))
@@ -577,7 +575,7 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
         return _retreat(t, res, T_pre, gap, put_back=T_g0)  # put it back where it was taken, open, back out
     load_kg = _weigh(t)
     record("lift")
-    heavy = cfg.payload_ratio is not None and load_kg > cfg.payload_ratio * t.part_mass_kg
+    heavy = _heavy(t, load_kg)
     def dragged(k: int) -> bool:
         b = t.bodies[k]
         return bool(t.pb.getContactPoints(bodyA=b, bodyB=t.bodies[pid], physicsClientId=t.cid)
@@ -588,7 +586,7 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
     if risen or heavy:
         res.reason = "tangled_lift"
         res.detail = (("lifted along: " + ", ".join(f"part {k}" for k in risen) + "; ") if risen else "")
-        res.detail += f"the wrist weighed {1000 * load_kg:.0f} g (the part: {1000 * t.part_mass_kg:.0f} g)"
+        res.detail += _weighed(t, load_kg)
         if heavy:  # put it back where it was taken, open, back out
             return _retreat(t, res, T_pre, gap, put_back=T_g0)
         return res
@@ -597,10 +595,9 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
         return res
     if slipped() or not (t.parts_touching(0) & t.parts_touching(1)) & {pid}:
         res.reason = "slip_or_drop"
-        if cfg.payload_min_ratio is not None and load_kg < cfg.payload_min_ratio * t.part_mass_kg:
+        if _light(t, load_kg):
             # it fell out in the lift: the wrist weighs nothing, the robot tries again
-            res.detail = (f"the wrist weighed {1000 * load_kg:.0f} g after the lift "
-                          f"(the part: {1000 * t.part_mass_kg:.0f} g)")
+            res.detail = _weighed(t, load_kg, " after the lift")
             return _retreat(t, res, T_pre, gap, put_back=T_g0)
         return res
     t.drop_others(pid)  # the pile has had its say; carrying and inserting involve the part only
@@ -774,6 +771,22 @@ def _shaft_clearance(g: Gripper, T_move: np.ndarray, top: np.ndarray, radius_m: 
     return best
 
 
+def _light(t: _Trial, load_kg: float) -> bool:
+    """The wrist weighs less than ``payload_min_ratio`` parts: nothing held."""
+    r = t.cfg.payload_min_ratio
+    return r is not None and load_kg < r * t.part_mass_kg
+
+
+def _heavy(t: _Trial, load_kg: float) -> bool:
+    """The wrist weighs more than ``payload_ratio`` parts: something hangs on it."""
+    r = t.cfg.payload_ratio
+    return r is not None and load_kg > r * t.part_mass_kg
+
+
+def _weighed(t: _Trial, load_kg: float, when: str = "") -> str:
+    return f"the wrist weighed {1000 * load_kg:.0f} g{when} (the part: {1000 * t.part_mass_kg:.0f} g)"
+
+
 def _weigh(t: _Trial) -> float:
     """Hold still for ``hold_s`` and weigh: the wrist's mean vertical force over the hold
     (the arm constraint's, a wrist force sensor) as kg, less the gripper's own mass."""
@@ -781,7 +794,7 @@ def _weigh(t: _Trial) -> float:
     fz = []
     for _ in range(int(round(cfg.hold_s / cfg.timestep_s))):
         t.step(1)
-        fz.append(float(_wrist_f(t)[2]))
+        fz.append(_wrist_fz(t))
     return float(np.mean(fz)) / 9.81 - (gcfg.palm_mass_kg + 2 * gcfg.finger_mass_kg)
 
 

@@ -435,9 +435,10 @@ def function_regions(depth, K, masks, cfg: EstimatorConfig):
     ``extra["open_ring"]``.
     """
     grasping, action, pending = _regions(depth, K, masks, cfg)
+    action = _visible(action, cfg)
     if cfg.action_from_masks or cfg.open_ring_fallback:
         action = action + _from_hole_masks(pending, depth, K, cfg)
-    return grasping, _visible(action, cfg)
+    return grasping, action
 
 
 def _regions(depth, K, masks, cfg: EstimatorConfig):
@@ -491,8 +492,9 @@ def _visible(action: list, cfg: EstimatorConfig) -> list:
 
 
 def _from_hole_masks(pending, depth, K, cfg) -> list[Region]:
-    """Action regions of the hole masks no ring encloses (``_regions``' ``pending``),
-    marked ``extra["open_ring"]`` unless ``action_from_masks`` makes them first-class."""
+    """Action regions of the hole masks no ring encloses (``_regions``' ``pending``) seen
+    within ``max_tilt_deg``, marked ``extra["open_ring"]`` unless ``action_from_masks``
+    makes them first-class."""
     pending, masks, rings, hole_masks = pending
     out = []
     for i in pending:
@@ -501,7 +503,7 @@ def _from_hole_masks(pending, depth, K, cfg) -> list[Region]:
             if not cfg.action_from_masks:
                 r.extra["open_ring"] = True  # a last resort (rank_key)
             out.append(r)
-    return out
+    return _visible(out, cfg)
 
 
 def _hole_from_mask(i, m, rings, hole_masks, depth, K, cfg) -> Region | None:
@@ -557,9 +559,9 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
             "set weights.w3: 0 or give object masks"
         )
     grasping, action, pending = _regions(depth, K, masks, cfg)
+    action = _visible(action, cfg)
     if cfg.action_from_masks:
         action = action + _from_hole_masks(pending, depth, K, cfg)
-    action = _visible(action, cfg)
     # A on an open ring (open_ring_fallback) is a last resort: those regions are made only
     # when no candidate on a closed ring has a clear path (it saves their Graspability)
     fallback = cfg.open_ring_fallback and not cfg.action_from_masks
@@ -569,7 +571,7 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
             "G needs at least one 'grasping' mask"
         )
     if fallback and not action:  # no closed ring at all: the open rings are all there is
-        action, fallback = _visible(_from_hole_masks(pending, depth, K, cfg), cfg), False
+        action, fallback = _from_hole_masks(pending, depth, K, cfg), False
     if not action:
         raise UserError(
             "masks: no action region: no action_assist ring encloses a hole and no action mask "
@@ -635,7 +637,7 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
             )
         batch = []
         if fallback and not any(c["G"]["_path_hits"] == 0 for c in cands):
-            batch = list(enumerate(_visible(_from_hole_masks(pending, depth, K, cfg), cfg), start=len(action)))
+            batch = list(enumerate(_from_hole_masks(pending, depth, K, cfg), start=len(action)))
             fallback = False
     return cands
 
