@@ -16,7 +16,7 @@ CSV_FIELDS = ("rod", "trial", "method", "scene", "frame", "parts", "estimate_par
               "reason", "grasped_part", "target_part", "target_hole", "hole_depth_m",
               "hole_offset_m", "hole_tilt_deg", "hover_offset_m", "hover_tilt_deg", "sim_time_s",
               *(f"grip_{ph}_{u}" for ph in GRIP_PHASES for u in ("mm", "deg")),
-              "a_est_mm", "a_hover_mm", "look_mm", "attempts", "reasons", "detail", "note")
+              "a_est_mm", "a_hover_mm", "look_mm", "attempts", "refused", "reasons", "detail", "note")
 
 METHOD_TITLES = {
     "baseline": "Without function (object recognition + Graspability + hole detection)",
@@ -99,8 +99,8 @@ def failures(rows: list[dict], methods: list[str]) -> str:
     for m in methods:
         rs = [r for r in rows if r["method"] == m]
         ok = sum(int(r["success"]) for r in rs)
-        first = sum(int(r["success"]) and int(r.get("attempts") or 1) == 1 for r in rs)
-        tries = sum(int(r.get("attempts") or 1) for r in rs)
+        first = sum(int(r["success"]) and int(r.get("attempts", 1)) == 1 for r in rs)
+        tries = sum(int(r.get("attempts", 1)) for r in rs)
         lines.append(f"| {m} | {len(rs)} | {ok} | {first} | {tries} | "
                      + " | ".join(str(sum(r["reason"] == x for r in rs)) for x in used) + " |")
     return "\n".join(lines)

@@ -171,23 +171,26 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
         a_scene, a_maps, a_masks, a_objects = scene, maps, masks, objects
         tried: list[np.ndarray] = []
         reasons: list[str] = []
-        for attempt in range(1 + (cfg.retries if retry_ok else 0)):
-            if attempt:  # re-image the pile as the failed attempt left it (parts pushed out are gone)
-                a_poses = {k: T for k, T in res.pile_after.items()
-                           if in_bin(T[:3, 3], cfg.pile.inner_size_m, cfg.pile.wall_height_m, margin_m=0.01)}
-                a_scene = TrialScene(part, obj, sorted(a_poses.items()), bin_spec)
-                a_maps = piles.render(renderer, a_poses, cfg.camera)
-                a_masks, a_objects = _masks_of(cfg, source, a_maps, part)
-            c, w = None, ""
-            try:
-                est = estimate(a_maps["depth_m"], a_maps["K"], a_masks, est_cfg, a_maps["T_world_cam"],
-                               objects=a_objects, avoid_world=tried or None,
-                               mask_source="oracle" if source.masks == "oracle" else "model")
-                c = _untried(est["candidates"], tried)
-            except UserError as e:
-                w = str(e)
-                log.debug("%s trial %d %s: no estimate: %s", job.rod, job.trial, method, e)
-            if attempt and c is None:
+        moved, refused, fresh = 0, 0, True
+        while True:
+            if fresh:
+                if moved:  # re-image the pile as the failed attempt left it (parts pushed out are gone)
+                    a_poses = {k: T for k, T in res.pile_after.items()
+                               if in_bin(T[:3, 3], cfg.pile.inner_size_m, cfg.pile.wall_height_m, margin_m=0.01)}
+                    a_scene = TrialScene(part, obj, sorted(a_poses.items()), bin_spec)
+                    a_maps = piles.render(renderer, a_poses, cfg.camera)
+                    a_masks, a_objects = _masks_of(cfg, source, a_maps, part)
+                found, w = [], ""
+                try:
+                    found = estimate(a_maps["depth_m"], a_maps["K"], a_masks, est_cfg, a_maps["T_world_cam"],
+                                     objects=a_objects, avoid_world=tried or None,
+                                     mask_source="oracle" if source.masks == "oracle" else "model")["candidates"]
+                except UserError as e:
+                    w = str(e)
+                    log.debug("%s trial %d %s: no estimate: %s", job.rod, job.trial, method, e)
+                fresh = False
+            c = _untried(found, tried)
+            if reasons and c is None:
                 break  # nothing new to try: the last failure stands
             cand, why = c, w
             res = run_trial(a_scene, cand, cfg.trial, cid=_client(cfg), snapshots=job.snapshot,
@@ -196,8 +199,15 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
             if res.success or res.pile_after is None or res.tried_g is None:
                 break
             tried.append(np.asarray(res.tried_g))
-        rows.append({**_row(job, method, poses, cand, res, why), "attempts": len(reasons),
-                     "reasons": ";".join(reasons)})
+            if res.refused:  # the planner refused it before the arm moved: the next candidate, same image
+                refused += 1
+                continue
+            moved += 1
+            if moved > (cfg.retries if retry_ok else 0):
+                break
+            fresh = True
+        rows.append({**_row(job, method, poses, cand, res, why), "attempts": len(reasons) - refused,
+                     "refused": refused, "reasons": ";".join(reasons)})
         images.update({f"{method}/{n}": im for n, im in res.images.items()})
     return rows, images
 

@@ -16,7 +16,7 @@ happens; the trial only watches and names the first thing that went wrong:
                             touches the part or the gripper (``tangle_contact``), or the wrist
                             weighed more than ``payload_ratio`` parts and put it back, or
                             the wrist felt more than ``lift_force_limit_n`` during the lift
-``slip_or_drop``            the part moved in the grip beyond ``slip_tol_m`` or fell
+``slip_or_drop``            the part left a pad (or, with ``slip_tol_m``, moved beyond it in the grip)
 ``gripper_shaft_collision`` a gripper link touched the shaft
 ``wrong_hole``              A was in a hole other than the one meant for the shaft
 ``missed_shaft``            the assembly hole did not go over the shaft to ``insert_depth_m``
@@ -38,7 +38,14 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from assembly import world
-from assembly.geometry import angle_between, downward_frame, gripper_frame, transform_points, unit
+from assembly.geometry import (
+    angle_between,
+    downward_frame,
+    gripper_frame,
+    matrix_to_pose,
+    transform_points,
+    unit,
+)
 from assembly.gripper import Gripper, GripperConfig
 
 log = logging.getLogger(__name__)
@@ -91,15 +98,24 @@ class TrialConfig:
     finger_depth_m: float = 0.010  # fingertips go this far past G (when G has no insertion_m)
     opening_margin_m: float = 0.02  # open to the estimate's opening plus this (capped at stroke)
     approach_speed_m_s: float = 0.2
-    approach_force_limit_n: float = 50.0  # summed normal force on the pile during approach
-    # (an arm's protective stop; brushing past a neighbour is allowed, landing on one is not)
+    approach_force_limit_n: float = 150.0  # summed normal force on the pile during approach
+    # (the arm's protective stop: a UR5's stops below 150 N, its manual says; a pad brushing
+    # or nudging a neighbour aside goes on, landing on one is stopped. Rounds 1-7: 50 N)
     track_tol_m: float = 0.006  # a pose the arm cannot reach within this is blocked
+    # the planner checks the straight approach (poses plan_step_m apart) against the cell's
+    # known geometry (bin, floor) before the arm moves, and refuses a path into it;
+    # false: the pre-grasp pose alone (rounds 1-7; a path into a wall was met on the way)
+    plan_path: bool = True
+    plan_step_m: float = 0.005
     close_time_s: float = 0.7
     min_gap_m: float = 0.002  # closed further than this: nothing was grasped
     lift_m: float = 0.10
     lift_speed_m_s: float = 0.25
     hold_s: float = 0.2
-    slip_tol_m: float = 0.01
+    # a part that moved more than this in the grip (still between both pads) by the end of the
+    # lift or the carry is a slip; null (round 8): only one that left a pad is -- one held
+    # askew is carried on, the second look re-measures A on it, and the shaft decides
+    slip_tol_m: float | None = None
     tangle_rise_m: float = 0.03
     # a neighbour that rose counts as lifted along only while it still touches the part or
     # the gripper at the end of the hold (dragged along); one knocked up that fell or slid
@@ -159,7 +175,7 @@ class TrialConfig:
             raise ValueError(f"trial.clear_height_m: must be >= 0, got {self.clear_height_m}")
         if self.shaft_xy_m is not None and len(self.shaft_xy_m) != 2:
             raise ValueError("trial.shaft_xy_m: two numbers [x, y] or null")
-        for name in ("pre_grasp_m", "lift_m", "approach_speed_m_s", "lift_speed_m_s",
+        for name in ("plan_step_m", "pre_grasp_m", "lift_m", "approach_speed_m_s", "lift_speed_m_s",
                      "carry_speed_m_s", "lower_speed_m_s", "hover_m", "shaft_height_m", "insert_depth_m",
                      "part_density_kg_m3", "turn_speed_rad_s", "max_accel_m_s2"):
             if getattr(self, name) <= 0:
@@ -202,6 +218,9 @@ class TrialResult:
     # of every part as it then lies (the caller re-images it for another attempt); else None
     pile_after: dict | None = field(default=None, repr=False)
     tried_g: list | None = None  # G's world position (3,) of this attempt
+    # the planner refused the approach against the cell's known geometry before the arm
+    # moved (an approach_collision that changed nothing): the caller tries its next candidate
+    refused: bool = False
     look_mm: float | None = None  # the second look: A measured on the held part from A expected
     images: dict = field(default_factory=dict, repr=False)  # name -> (H, W, 3) uint8
 
@@ -476,10 +495,13 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
         return None
 
     res.tried_g = g_pos.tolist()
-    t.pb.performCollisionDetection(physicsClientId=t.cid)
-    if any(b in t.static and d < -0.002 for b, d in _penetrations(t)):
-        res.reason, res.detail = "approach_collision", "pre-grasp pose inside the bin or floor"
-        # the planner refuses the pose before the arm moves: nothing in the bin changed
+    into = _path_into_cell(t, T_pre, T_grasp)
+    if into is not None:
+        res.reason = "approach_collision"
+        res.detail = ("pre-grasp pose inside the bin or floor" if into == 0.0 else
+                      f"the approach runs into the bin or floor {1000 * into:.0f} mm along it")
+        # the planner refuses the path before the arm moves: nothing in the bin changed
+        res.refused = True
         t.pb.removeBody(g.body, physicsClientId=t.cid)
         t.grip = None
         res.pile_after = {k: t.part_pose(k) for k in sorted(t.bodies)}
@@ -546,7 +568,7 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
 
     def slipped() -> bool:
         rel = np.linalg.inv(g.pose()) @ t.part_pose(pid)
-        return float(np.linalg.norm(rel[:3, 3] - rel0[:3, 3])) > cfg.slip_tol_m
+        return cfg.slip_tol_m is not None and float(np.linalg.norm(rel[:3, 3] - rel0[:3, 3])) > cfg.slip_tol_m
 
     def on_carry(p_cmd):
         if t.shaft_touched:
@@ -872,6 +894,28 @@ def _grip_words(res: TrialResult) -> str:
 _LINKS = {-1: "palm", 0: "finger", 1: "finger"}
 
 
-def _penetrations(t: _Trial) -> list[tuple[int, float]]:
-    return [(c[2], float(c[8])) for c in t.pb.getContactPoints(bodyA=t.grip.body,
-                                                               physicsClientId=t.cid)]
+def _path_into_cell(t: _Trial, T_pre: np.ndarray, T_grasp: np.ndarray) -> float | None:
+    """How far along the straight approach from ``T_pre`` to ``T_grasp`` the open gripper
+    (its palm and pads as boxes) first goes more than 2 mm into the bin or floor (metres; 0:
+    at the pre-grasp pose), or None when the whole path is clear. The planner's check
+    against the cell's known geometry, poses ``plan_step_m`` apart (with ``cfg.plan_path``;
+    else the pre-grasp pose alone): shape queries only, nothing in the world is moved."""
+    pb, cid = t.pb, t.cid
+    T0_inv = np.linalg.inv(t.grip.pose())
+    boxes = []
+    for T_box, half in t.grip.boxes():
+        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=list(half), physicsClientId=cid)
+        boxes.append((shape, T0_inv @ T_box))  # the box in the TCP frame
+    length = float(np.linalg.norm(T_grasp[:3, 3] - T_pre[:3, 3]))
+    n = 1 + int(np.ceil(length / t.cfg.plan_step_m)) if t.cfg.plan_path else 1
+    for s in np.linspace(0.0, 1.0, n) if n > 1 else [0.0]:
+        T = T_pre.copy()
+        T[:3, 3] = (1.0 - s) * T_pre[:3, 3] + s * T_grasp[:3, 3]
+        for shape, rel in boxes:
+            pos, quat = matrix_to_pose(T @ rel)
+            for b in sorted(t.static):
+                if any(float(c[8]) < -0.002 for c in pb.getClosestPoints(
+                        b, -1, 0.0, collisionShapeB=shape, collisionShapePositionB=pos,
+                        collisionShapeOrientationB=quat, physicsClientId=cid)):
+                    return float(s * length)
+    return None

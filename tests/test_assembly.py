@@ -95,6 +95,26 @@ def test_an_empty_close_backs_out_and_hands_back_the_pile_for_another_attempt(ro
     assert res.reason == "gripper_shaft_collision" and res.pile_after is None
 
 
+def test_an_approach_into_the_floor_is_refused_before_the_arm_moves(rod):
+    part, scene, T, top = rod
+    x_bar, _, a_world = _bar_and_ring(part, T)
+    # beside the rod, the tips sent 3 cm below the floor: the pre-grasp pose 6 cm back is clear
+    est = _estimate([x_bar, 0.06], top, [0.0, 1.0, 0.0], a_world)
+    est["G"]["insertion_m"] = top + 0.03
+    res = run_trial(scene, est, TrialConfig())
+    assert res.reason == "approach_collision" and res.refused
+    assert "runs into the bin or floor" in res.detail
+    along = float(res.detail.split("floor ")[1].split(" mm")[0])
+    assert 25 <= along <= 40  # about where the tips reach the floor: 6 cm + 3 cm less insertion
+    assert np.linalg.norm(res.pile_after[1][:3, 3] - T[:3, 3]) < 1e-3  # nothing moved
+    # without the planner's path check the arm meets the floor on the way, a collision it made
+    res = run_trial(scene, est, TrialConfig(plan_path=False))
+    assert res.reason == "approach_collision" and not res.refused
+    assert "touched the floor" in res.detail
+    # a path that stays clear is not refused
+    assert not run_trial(scene, _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], a_world), TrialConfig()).refused
+
+
 def test_action_point_in_the_small_hole_is_the_wrong_hole(rod):
     part, scene, T, top = rod
     x_bar, _, _ = _bar_and_ring(part, T)
@@ -206,6 +226,20 @@ def test_a_part_that_slides_out_of_the_grip_is_weighed_as_nothing_and_handed_bac
     assert blind.reason == "slip_or_drop" and blind.pile_after is None
     with pytest.raises(ValueError, match="payload_min_ratio"):
         TrialConfig(payload_min_ratio=2.0)
+
+
+def test_a_part_that_pivots_in_the_grip_but_stays_held_is_carried_on(rod):
+    part, scene, T, top = rod
+    x_bar, _, a_world = _bar_and_ring(part, T)
+    # a 2.9 kg rod held 2 cm off the bar's middle: it turns about the jaw axis in the lift
+    est = _estimate([x_bar + 0.02, 0.0], top, [0.0, 1.0, 0.0], a_world)
+    heavy = dict(part_density_kg_m3=1e5, lift_force_limit_n=None)
+    res = run_trial(scene, est, TrialConfig(**heavy))
+    assert res.grip["lift"][0] > 10.0 and res.grip["lift"][1] > 20.0  # moved and turned in the grip
+    assert res.reason != "slip_or_drop" and "carry" in res.grip  # still between both pads: carried on
+    # judged by how far it moved in the grip (slip_tol_m, rounds 1-7) it is a slip
+    res = run_trial(scene, est, TrialConfig(slip_tol_m=0.01, **heavy))
+    assert res.reason == "slip_or_drop" and "carry" not in res.grip
 
 
 def test_a_neighbour_lying_across_the_part_is_lifted_along_and_is_a_tangle(rod):

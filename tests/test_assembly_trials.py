@@ -43,7 +43,7 @@ def test_same_seed_same_table_serial_or_pool(small_config, tmp_path):
     # every attempt is counted: its reasons, the last one the row's
     for r in rows:
         got = r["reasons"].split(";")
-        assert 1 <= r["attempts"] == len(got) <= 3
+        assert r["attempts"] + r["refused"] == len(got) and r["attempts"] <= 3
         assert got[-1] == (r["reason"] or "success")
         assert all(x in ("approach_collision", "missed_grasp", "tangled_lift", "slip_or_drop") for x in got[:-1])
     text = (tmp_path / "a" / "tables.md").read_text()
@@ -64,6 +64,43 @@ def test_a_retry_takes_the_best_candidate_not_yet_tried():
     assert _untried(cands, [np.array([0.0, 0.0, 0.05]), np.array([0.1, 0.0, 0.05])]) is None
     with pytest.raises(ValueError, match="retries"):
         TrialsConfig(retries=-1)
+
+
+def test_a_path_the_planner_refuses_costs_no_retry_and_the_next_candidate_is_tried(small_config, monkeypatch):
+    import sys
+
+    import numpy as np
+
+    import assembly.trial as trial
+    from assembly import run
+    from assembly.config import load_trials_config
+    from assembly.trial import TrialResult
+
+    est_mod = sys.modules["estimator.estimate"]
+    cands = [{"G": {"position_world": [0.05 * i, 0.0, 0.02]}, "A": {"position_world": [0.0, 0.0, 0.02]},
+              "part_id": i} for i in range(6)]
+    images = []
+    monkeypatch.setattr(est_mod, "estimate", lambda depth, *a, **k: images.append(depth) or {"candidates": cands})
+    plan = iter(["refused", "refused", "moved", "refused", "moved", "moved", "moved"])
+    tried = []
+
+    def fake_trial(scene, cand, cfg, **kw):
+        tried.append(cand["part_id"])
+        res = TrialResult(False, "approach_collision", tried_g=cand["G"]["position_world"],
+                          pile_after=dict(scene.poses), refused=next(plan) == "refused")
+        return res
+
+    monkeypatch.setattr(trial, "run_trial", fake_trial)
+    cfg = load_trials_config(small_config)
+    cfg.methods = ["fc"]
+    rows, _ = run.run_job(cfg, run.Source(), run.Job("rod_A", 0, 0, False))
+    (row,) = rows
+    # 1 + retries = 3 moves; the 3 refusals on the way cost none of them
+    assert tried == [0, 1, 2, 3, 4, 5] and row["attempts"] == 3 and row["refused"] == 3
+    assert row["reasons"].split(";") == ["approach_collision"] * 6
+    # a refusal leaves the pile as it was: only a move has the pile imaged again
+    assert len(images) == 3
+    assert np.isfinite(images[0]).all()
 
 
 def test_cli_bad_config_key_is_one_line_and_writes_nothing(tmp_path, capsys):
