@@ -121,6 +121,11 @@ class TrialConfig:
     # the gripper at the end of the hold (dragged along); one knocked up that fell or slid
     # away from it does not. false: any neighbour that rose (rounds 1-6)
     tangle_contact: bool = True
+    # ... and one still touching it that the wrist does not weigh (payload_ratio) is judged
+    # again once the arm has gone on up to the carry's height (clear_height_m above the wall
+    # top) with the pile still simulated, and held hold_s: a neighbour dragged along is still
+    # on it there. false: judged at the top of the lift (rounds 1-7)
+    tangle_follow: bool = True
     carry_height_m: float = 0.08  # A above the shaft top while carrying
     hover_m: float = 0.04  # A above the shaft top where the slow insertion starts (A is on the
     # ring's top face: the ring's underside, up to 2 cm lower, must clear the shaft there)
@@ -603,8 +608,24 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
         return bool(t.pb.getContactPoints(bodyA=b, bodyB=t.bodies[pid], physicsClientId=t.cid)
                     or t.pb.getContactPoints(bodyA=b, bodyB=g.body, physicsClientId=t.cid))
 
-    risen = [k for k in z0 if t.part_pose(k)[2, 3] - z0[k] > cfg.tangle_rise_m
-             and (not cfg.tangle_contact or dragged(k))]
+    def lifted_along() -> list[int]:
+        return [k for k in z0 if t.part_pose(k)[2, 3] - z0[k] > cfg.tangle_rise_m
+                and (not cfg.tangle_contact or dragged(k))]
+
+    risen = lifted_along()
+    if risen and not heavy and cfg.tangle_follow:
+        # a neighbour on the part the wrist does not feel (levered up, leaning on it): the arm
+        # goes on up to the carry's height with the pile still there, and holds; one that is
+        # dragged along is still on the part there, one that was only levered up has fallen off
+        T_up = T_lift.copy()
+        wall = float(t.scene.bin["wall_height_m"]) if t.scene.bin else 0.0
+        T_up[2, 3] = max(T_lift[2, 3], wall + cfg.clear_height_m)
+        why = t.move(T_up, cfg.lift_speed_m_s, on_carry)
+        if why:
+            res.reason = why
+            return res
+        t.step(int(round(cfg.hold_s / dt)))
+        risen = lifted_along()
     if risen or heavy:
         res.reason = "tangled_lift"
         res.detail = (("lifted along: " + ", ".join(f"part {k}" for k in risen) + "; ") if risen else "")

@@ -255,6 +255,27 @@ def test_a_neighbour_lying_across_the_part_is_lifted_along_and_is_a_tangle(rod):
     # it rises with the part, still on it (tangle_contact), and the wrist weighs both
     assert res.reason == "tangled_lift" and "lifted along: part 2" in res.detail
     assert res.pile_after is not None  # the wrist saw it: put back, another attempt
+    # a wrist that does not feel it: followed up to the carry's height it is still on the part
+    res = run_trial(two, _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], a_world), TrialConfig(payload_ratio=3.0))
+    assert res.reason == "tangled_lift" and "lifted along: part 2" in res.detail and res.pile_after is None
+
+
+def test_a_neighbour_the_part_only_levers_up_falls_off_on_the_way_up_and_is_no_tangle(rod):
+    import json
+    from pathlib import Path
+
+    part, scene, _, _ = rod
+    # a settled pile of 10 rods A (seed 1, trial 3 of the trials) and ours' grasp there: the
+    # lift levers part 5 up 3 cm+ while it still touches the part, and the wrist weighs the
+    # part alone (33 g of 36 g)
+    pile = json.loads((Path(__file__).parent / "data" / "levered_neighbour.json").read_text())
+    poses = sorted((int(k), np.asarray(T)) for k, T in pile["poses"].items())
+    many = TrialScene(part, scene.collision_obj, poses, pile["bin"])
+    judged_at_lift = run_trial(many, pile["estimate"], TrialConfig(tangle_follow=False))
+    assert judged_at_lift.reason == "tangled_lift" and "lifted along: part 5" in judged_at_lift.detail
+    # followed up to the carry's height it has slid off: the trial goes on
+    res = run_trial(many, pile["estimate"], TrialConfig())
+    assert res.reason != "tangled_lift" and "carry" in res.grip
 
 
 def test_a_hole_landing_on_the_shafts_rim_is_found_by_the_force_controlled_spiral(rod):
