@@ -613,13 +613,13 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
                 and (not cfg.tangle_contact or dragged(k))]
 
     risen = lifted_along()
+    wall_top = float(t.scene.bin["wall_height_m"]) if t.scene.bin else 0.0
     if risen and not heavy and cfg.tangle_follow:
         # a neighbour on the part the wrist does not feel (levered up, leaning on it): the arm
         # goes on up to the carry's height with the pile still there, and holds; one that is
         # dragged along is still on the part there, one that was only levered up has fallen off
         T_up = T_lift.copy()
-        wall = float(t.scene.bin["wall_height_m"]) if t.scene.bin else 0.0
-        T_up[2, 3] = max(T_lift[2, 3], wall + cfg.clear_height_m)
+        T_up[2, 3] = max(T_lift[2, 3], wall_top + cfg.clear_height_m)
         why = t.move(T_up, cfg.lift_speed_m_s, on_carry)
         if why:
             res.reason = why
@@ -689,7 +689,6 @@ def _play(t: _Trial, estimate: dict | None, look=None) -> TrialResult:
     T_above = tcp_for(above)
     # a pick-and-place retreat: the TCP rises clear of the bin's walls before it moves
     # sideways (a part held 10 cm above the floor would be dragged across a 12 cm wall)
-    wall_top = float(t.scene.bin["wall_height_m"]) if t.scene.bin else 0.0
     T_turn[2, 3] = max(T_turn[2, 3], T_above[2, 3], wall_top + cfg.clear_height_m)
     T_over = T_above.copy()
     T_over[2, 3] = max(T_above[2, 3], T_turn[2, 3])
@@ -929,7 +928,7 @@ def _path_into_cell(t: _Trial, T_pre: np.ndarray, T_grasp: np.ndarray) -> float 
         boxes.append((shape, T0_inv @ T_box))  # the box in the TCP frame
     length = float(np.linalg.norm(T_grasp[:3, 3] - T_pre[:3, 3]))
     n = 1 + int(np.ceil(length / t.cfg.plan_step_m)) if t.cfg.plan_path else 1
-    for s in np.linspace(0.0, 1.0, n) if n > 1 else [0.0]:
+    for s in np.linspace(0.0, 1.0, n):
         T = T_pre.copy()
         T[:3, 3] = (1.0 - s) * T_pre[:3, 3] + s * T_grasp[:3, 3]
         for shape, rel in boxes:
