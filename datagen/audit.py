@@ -28,6 +28,7 @@ def audit(dataset_dir: str | Path, progress: bool = True) -> dict:
     from datagen import decompose, physics
     from datagen.config import DatasetConfig, load_checked_part
     from datagen.io import load_scene
+    from datagen.pipeline import scene_folders
     from datagen.scene import bin_boxes
     from funcbin.config import from_dict
 
@@ -36,7 +37,8 @@ def audit(dataset_dir: str | Path, progress: bool = True) -> dict:
     if not cfg_path.is_file() or not (root / "scenes").is_dir():
         raise UserError(f"{root}: not a funcbin dataset folder (no config.json or scenes/)")
     cfg = from_dict(DatasetConfig, json.loads(cfg_path.read_text(encoding="utf-8")), source=str(cfg_path))
-    scene_ids = sorted(int(p.name) for p in (root / "scenes").iterdir() if p.is_dir() and p.name.isdigit())
+    damaged, missing = _integrity(root, cfg)
+    scene_ids = sorted(i for i in scene_folders(root) if i not in damaged)
     boxes = bin_boxes(cfg.bin.inner_size_m, cfg.bin.wall_height_m, cfg.bin.wall_thickness_m,
                       cfg.bin.floor_thickness_m)
     hx, hy = cfg.bin.inner_size_m[0] / 2, cfg.bin.inner_size_m[1] / 2
@@ -105,9 +107,33 @@ def audit(dataset_dir: str | Path, progress: bool = True) -> dict:
         "attempts": attempts, "redraws": dict(sorted(redraws.items())),
         "redraw_rate": (sum(redraws.values()) / attempts) if attempts else 0.0,
         "pick_stops": dict(sorted(pick_stops.items())),
+        "damaged_scenes": {str(i): why for i, why in sorted(damaged.items())},
+        "missing_scenes": missing,
     }
-    report["ok"] = bool(below == 0 and outside_in == 0 and report["max_interpenetration_mm"] <= tol_p * 1000 + 1e-9)
+    report["ok"] = bool(below == 0 and outside_in == 0 and not damaged and not missing
+                        and report["max_interpenetration_mm"] <= tol_p * 1000 + 1e-9)
     return report
+
+
+def _integrity(root: Path, cfg) -> tuple[dict[int, str], list[int]]:
+    """Damaged scene folders (id -> why) and the scenes the dataset should hold but does not:
+    those ``dataset.json`` lists in its splits (else the config's ``scenes``)."""
+    from datagen.integrity import damage
+    from datagen.pipeline import scene_folders
+
+    folders = scene_folders(root)
+    damaged = {i: why for i, p in folders.items() if (why := damage(p)) is not None}
+    man = root / "dataset.json"
+    if man.is_file():
+        try:
+            splits = json.loads(man.read_text(encoding="utf-8"))["splits"]
+            want = {int(i) for ids in splits.values() for i in ids}
+        except (ValueError, KeyError, TypeError):
+            raise UserError(f"{man}: not a readable dataset manifest; regenerate it with "
+                            "`funcbin dataset --resume`") from None
+    else:
+        want = set(range(cfg.scenes))
+    return damaged, sorted(want - set(folders))
 
 
 def format_report(r: dict) -> str:
@@ -124,6 +150,14 @@ def format_report(r: dict) -> str:
         f"worst scene {r['worst_scene']})",
         f"  re-draws: {red} in {r['attempts']} attempts (rate {r['redraw_rate']:.3f}); "
         f"picking sequences cut short: {stops}",
+        f"  damaged scenes: {_listing(r['damaged_scenes'])}; scenes missing: "
+        f"{', '.join(map(str, r['missing_scenes'])) or 'none'}",
         f"  {'OK' if r['ok'] else 'FAILED'}",
     ]
     return "\n".join(lines)
+
+
+def _listing(damaged: dict[str, str]) -> str:
+    if not damaged:
+        return "none"
+    return "; ".join(f"{i} ({why})" for i, why in damaged.items()) + " (regenerate with --resume)"

@@ -35,6 +35,7 @@ from datagen.config import (
     part_file_label,
     resolve_part_path,
 )
+from datagen.integrity import CHECKSUMS, checksum_text, damage
 from funcbin import __version__
 from funcbin.config import to_dict
 from funcbin.errors import UserError
@@ -344,11 +345,12 @@ def write_scene(out_dir: Path, i: int, scene_json: dict, records: dict, files: d
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
+    files = {**files, SCENE_RECORDS: compact_json(records).encode("utf-8"),
+             "scene.json": dumps_json(scene_json).encode("utf-8")}
     try:
         for fname, data in files.items():
             (tmp / fname).write_bytes(data)
-        (tmp / SCENE_RECORDS).write_text(compact_json(records), encoding="utf-8")
-        (tmp / "scene.json").write_text(dumps_json(scene_json), encoding="utf-8")
+        (tmp / CHECKSUMS).write_text(checksum_text(files), encoding="utf-8")
         if final.exists():
             shutil.rmtree(final)
         os.rename(tmp, final)
@@ -412,12 +414,24 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     return k, n
 
 
-def complete_scenes(out_dir: Path) -> set[int]:
+def scene_folders(out_dir: Path) -> dict[int, Path]:
+    """Scene id -> folder of every (finished or damaged) scene folder under ``out_dir``."""
     scenes = Path(out_dir) / "scenes"
     if not scenes.is_dir():
-        return set()
-    return {int(p.name) for p in scenes.iterdir() if p.is_dir() and p.name.isdigit()
-            and (p / "scene.json").is_file()}
+        return {}
+    return {int(p.name): p for p in sorted(scenes.iterdir()) if p.is_dir() and p.name.isdigit()}
+
+
+def complete_scenes(out_dir: Path) -> set[int]:
+    """Ids of the scenes whose files all match their checksums; each damaged one is logged."""
+    done = set()
+    for i, p in scene_folders(out_dir).items():
+        why = damage(p)
+        if why is None:
+            done.add(i)
+        else:
+            log.warning("%s: scene %d is damaged: %s", out_dir, i, why)
+    return done
 
 
 def prepare_out(out_dir: Path, cfg: DatasetConfig, resume: bool, shard: tuple[int, int] = (0, 1)) -> None:
@@ -516,10 +530,19 @@ def prepare_collision_objs(cfg: DatasetConfig, source: str) -> None:
                                 method=cfg.physics.decomposition, sectors=cfg.physics.sectors)
 
 
+SPLIT_ORDER = ("train", "val", "test")
+
+
+def split_order(names) -> list[str]:
+    """train, val, test first, then any other split alphabetically: the order never depends on
+    how the config's mapping was written or read back (config.json's keys are sorted)."""
+    return sorted(names, key=lambda s: (SPLIT_ORDER.index(s) if s in SPLIT_ORDER else len(SPLIT_ORDER), s))
+
+
 def split_of(cfg: DatasetConfig) -> dict[str, list[int]]:
-    """Scenes per split: contiguous blocks in split order (scenes are i.i.d. draws)."""
+    """Scenes per split: contiguous blocks in :func:`split_order` (scenes are i.i.d. draws)."""
     n = cfg.scenes
-    names = list(cfg.splits)
+    names = split_order(cfg.splits)
     bounds = np.rint(np.cumsum([cfg.splits[s] for s in names]) * n).astype(int)
     out, start = {}, 0
     for s, end in zip(names, bounds, strict=True):
@@ -601,8 +624,12 @@ def merge(out_dir: str | Path, shard_dirs: list[str | Path]) -> Path:
     cfg = from_dict(DatasetConfig, cfgs[0], source=str(Path(shard_dirs[0]) / RUN_CONFIG))
     have: dict[int, Path] = {}
     for d in shard_dirs:
-        for i in sorted(complete_scenes(Path(d))):
-            have.setdefault(i, Path(d) / "scenes" / scene_dir_name(i))
+        for i, p in scene_folders(Path(d)).items():
+            why = damage(p)
+            if why is not None:
+                raise UserError(f"{p}: scene {i} is damaged: {why}; regenerate it with "
+                                f"`funcbin dataset --resume` on that shard, then merge again")
+            have.setdefault(i, p)
     missing = sorted(set(range(cfg.scenes)) - set(have))
     if missing:
         raise UserError(f"merge: scenes {missing[:5]}{' ...' if len(missing) > 5 else ''} are in none of "
@@ -617,8 +644,10 @@ def merge(out_dir: str | Path, shard_dirs: list[str | Path]) -> Path:
     for i in range(cfg.scenes):
         dst = out_dir / "scenes" / scene_dir_name(i)
         src = have[i]
-        if dst.exists() or src.resolve() == dst.resolve():
+        if src.resolve() == dst.resolve() or (dst.exists() and damage(dst) is None):
             continue
+        if dst.exists():
+            shutil.rmtree(dst)
         tmp = out_dir / "scenes" / f".tmp-{scene_dir_name(i)}-{os.getpid()}"
         shutil.copytree(src, tmp)
         os.rename(tmp, dst)
