@@ -27,7 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, help="processes (default: the config's workers)")
     p.add_argument("--trials", type=int, help="trials per rod (overrides trials_per_rod)")
     p.add_argument("--seed", type=int, help="overrides the config's seed")
-    p.set_defaults(func=_trials)
+    p.add_argument("--resume", action="store_true",
+                   help="keep the piles a stopped run of the same config finished (--out/progress/)")
+    p.set_defaults(func=_trials, outputs=[("out", "dir")], lock="out")
 
 
 def _trials(args) -> int:
@@ -42,6 +44,6 @@ def _trials(args) -> int:
             raise UserError(f"--{name}: must be >= 1, got {v}")
     summary = trials(args.config, out=args.out, model=args.model, objects_model=args.objects_model,
                      dataset=args.dataset, workers=args.workers, trials_per_rod=args.trials,
-                     seed=args.seed)
+                     seed=args.seed, resume=args.resume)
     print(summary["text"])
     return 0

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from assembly import report
 from assembly.config import load_trials_config
+from assembly.progress import Progress
 from assembly.run import Job, Source, dataset_jobs, pile_jobs, run_all
 from funcbin.config import to_dict
 from funcbin.errors import UserError
@@ -20,9 +21,10 @@ log = logging.getLogger(__name__)
 def trials(config: str | Path | None, out: str | Path, model: str | None = None,
            objects_model: str | None = None, dataset: str | Path | None = None,
            workers: int | None = None, trials_per_rod: int | None = None,
-           seed: int | None = None) -> dict:
+           seed: int | None = None, resume: bool = False) -> dict:
     """Run the trials of ``config`` and write ``out``/{tables.md, trials.csv, trials.png,
-    config.json}. ``model`` None means oracle masks. Returns ``{"rows", "text", "means"}``."""
+    config.json}, each pile's results into ``out``/progress/ as it finishes (``resume``:
+    run only the piles missing there). ``model`` None means oracle masks. Returns ``{"rows", "text", "means"}``."""
     cfg = load_trials_config(config)
     over = {k: v for k, v in (("trials_per_rod", trials_per_rod), ("seed", seed)) if v is not None}
     if over:
@@ -38,8 +40,16 @@ def trials(config: str | Path | None, out: str | Path, model: str | None = None,
             if not cfg.methods:
                 raise UserError("--model without --objects-model leaves no method; add 'fc' to methods")
     jobs: list[Job] = dataset_jobs(cfg, dataset) if dataset else pile_jobs(cfg)
+    out = Path(out)
+    resolved = {"config": to_dict(cfg), "source": dataclasses.asdict(source),
+                "dataset": str(dataset) if dataset else None}
+    progress = Progress(out, resolved, resume)
+    done = progress.load(jobs)
+    if done:
+        log.info("--resume: %d of %d piles already run in %s", len(done), len(jobs), out)
+    progress.start()
     t0 = time.time()
-    rows, pictures = run_all(cfg, source, jobs, workers or cfg.workers)
+    rows, pictures = run_all(cfg, source, jobs, workers or cfg.workers, done=done, on_result=progress.add)
     wall = time.time() - t0
     src = "oracle masks" if model is None else f"model {model}"
     piles = f"dataset {dataset}" if dataset else "piles settled from the seed"
@@ -47,9 +57,6 @@ def trials(config: str | Path | None, out: str | Path, model: str | None = None,
               f"seed {cfg.seed}"
               + (f", up to {cfg.retries} retries after a failure noticed in the bin" if cfg.retries else ""))
     text = report.markdown(rows, cfg.rods, cfg.methods, header)
-    out = Path(out)
-    resolved = {"config": to_dict(cfg), "source": dataclasses.asdict(source),
-                "dataset": str(dataset) if dataset else None}
     pic = report.picture(pictures, rows, cfg.methods)
     write_text(out / "trials.csv", report.csv_text(rows))
     if pic is not None:

@@ -274,10 +274,6 @@ def _row(job: Job, method: str, poses: dict, cand: dict | None, res, why: str) -
             **res.row(), "note": why.split(";")[0][:80]}
 
 
-def _run_job_star(args):
-    return run_job(*args)
-
-
 # --------------------------------------------------------------------------- driver
 
 
@@ -320,23 +316,50 @@ def pile_jobs(cfg: TrialsConfig) -> list[Job]:
     return [Job(j.rod, j.rod_index, j.trial, k in pick) for k, j in enumerate(jobs)]
 
 
-def run_all(cfg: TrialsConfig, source: Source, jobs: list[Job], workers: int) -> tuple[list[dict], list]:
-    """Run ``jobs`` on ``workers`` processes; rows sorted by (rod, trial, method order)."""
+def run_all(cfg: TrialsConfig, source: Source, jobs: list[Job], workers: int,
+            done: dict | None = None, on_result=None) -> tuple[list[dict], list]:
+    """Run ``jobs`` on ``workers`` processes; rows sorted by (rod, trial, method order).
+
+    ``done``: job -> (rows, images) already finished (a resumed run), not run again.
+    ``on_result(job, rows, images)`` is called in this process as each job finishes and
+    returns the (rows, images) to keep (e.g. rows as they read back from its file).
+    """
+    import os
+
     from tqdm import tqdm
 
-    args = [(cfg, source, j) for j in jobs]
-    results = []
-    if workers <= 1:
-        for a in tqdm(args, desc="trials", unit="pile"):
-            results.append(_run_job_star(a))
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+    results = dict(done or {})
+    todo = [j for j in jobs if j not in results]
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="trials", unit="pile")
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-            results = list(tqdm(ex.map(_run_job_star, args), total=len(args), desc="trials", unit="pile"))
+    def take(job, res):
+        results[job] = on_result(job, *res) if on_result is not None else res
+        bar.update(1)
+
+    try:
+        if workers <= 1:
+            for j in todo:
+                take(j, run_job(cfg, source, j))
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            from funcbin.procs import die_with_parent
+
+            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                     initializer=die_with_parent, initargs=(os.getpid(),)) as ex:
+                futures = {ex.submit(run_job, cfg, source, j): j for j in todo}
+                try:
+                    for f in as_completed(futures):
+                        take(futures[f], f.result())
+                except BaseException:
+                    ex.shutdown(wait=False, cancel_futures=True)  # not the queued piles too
+                    raise
+    finally:
+        bar.close()
     rows, pictures = [], []
-    for job, (r, imgs) in zip(jobs, results, strict=True):
+    for job in jobs:
+        r, imgs = results[job]
         rows.extend(r)
         if imgs:
             pictures.append((job, imgs))

@@ -25,25 +25,25 @@ def register(subparsers) -> None:
                         "SLURM_ARRAY_TASK_COUNT or JOB_COMPLETION_INDEX/FUNCBIN_SHARD_COUNT, else 0/1)")
     p.add_argument("--resume", action="store_true", help="keep the finished scenes of --out, make the rest")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_generate)
+    p.set_defaults(func=_generate, outputs=[("out", "dir")])
     sub = p.add_subparsers(dest="dataset_command", metavar="ACTION")
 
     m = sub.add_parser("merge", help="join shard folders of one config into OUT and write its COCO files")
     m.add_argument("merge_out", metavar="OUT")
     m.add_argument("shards", nargs="+", metavar="SHARD_DIR")
-    m.set_defaults(func=_merge)
+    m.set_defaults(func=_merge, outputs=[("merge_out", "dir")], lock="merge_out")
 
     v = sub.add_parser("preview", help="write overlays (function colours over depth, outlines) of a dataset")
     v.add_argument("dataset", metavar="D")
     v.add_argument("--out", dest="preview_out", default=None, help="folder (default: D/preview)")
     v.add_argument("-n", type=int, default=8, help="frames (default 8)")
-    v.set_defaults(func=_preview)
+    v.set_defaults(func=_preview, outputs=[("preview_out", "dir")], lock=None)
 
     a = sub.add_parser("audit", help="re-check every scene: floor, bin, interpenetration, re-draw rate")
     a.add_argument("dataset", metavar="D")
     a.add_argument("--json", dest="json_out", default=None, help="also write the report as JSON here")
     a.add_argument("--no-progress", action="store_true", help="no progress bar")
-    a.set_defaults(func=_audit)
+    a.set_defaults(func=_audit, outputs=[("json_out", "file")], lock=None)
 
 
 def _generate(args) -> int:

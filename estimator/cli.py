@@ -32,7 +32,7 @@ def register(sub) -> None:
     p.add_argument("--method", choices=("function", "baseline"), help="overrides the config's method")
     p.add_argument("--limit", type=int, help="with --split: the first N frames only")
     p.add_argument("--out", required=True, help="output folder")
-    p.set_defaults(func=_estimate)
+    p.set_defaults(func=_estimate, outputs=[("out", "dir")], lock="out")
 
     e = sub.add_parser(
         "estimate-eval",
@@ -45,7 +45,7 @@ def register(sub) -> None:
     e.add_argument("--split", default="test")
     e.add_argument("--limit", type=int, help="the first N frames only")
     e.add_argument("--out", help="also write the table (.md) and per-frame rows (.json) here")
-    e.set_defaults(func=_evaluate)
+    e.set_defaults(func=_evaluate, outputs=[("out", "file")])
 
 
 def _common(args):

@@ -49,12 +49,40 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        return _run(args)
     except UserError as e:
         print(f"funcbin {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except (PermissionError, IsADirectoryError, NotADirectoryError, FileExistsError) as e:
+        # an output the checks before work could not foresee (e.g. a folder made read-only mid-run)
+        print(f"funcbin {args.command}: error: {e.filename}: {e.strerror}; choose another path or fix "
+              "its permissions", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130
+
+
+def _run(args) -> int:
+    """Check the subcommand's declared outputs, hold its folder lock, run it."""
+    import contextlib
+    import os
+
+    from funcbin.outputs import check_output, exclusive
+
+    for attr, kind in getattr(args, "outputs", ()):
+        if getattr(args, attr, None) is not None:
+            check_output(getattr(args, attr), kind, _flag(attr))
+    lock = getattr(args, "lock", None)
+    if os.environ.get("RANK", "0") != "0":
+        lock = None  # under torchrun every rank runs this; rank 0 holds the folder
+    held = exclusive(getattr(args, lock), _flag(lock)) if lock and getattr(args, lock, None) else None
+    with held or contextlib.nullcontext():
+        return int(args.func(args) or 0)
+
+
+def _flag(attr: str) -> str:
+    """The option an args attribute came from (``json_out`` -> ``--json``)."""
+    return {"merge_out": "OUT", "preview_out": "--out", "json_out": "--json", "json": "--json"}.get(attr, f"--{attr}")
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--box-tol", type=float, default=0.5, help="parity: max box corner difference, px")
     p.add_argument("--score-tol", type=float, default=1e-3, help="parity: max score difference")
     p.add_argument("--mask-iou", type=float, default=0.98, help="parity: min IoU of matched masks")
-    p.set_defaults(func=_export)
+    p.set_defaults(func=_export, outputs=[("out", "file")])
 
     p = sub.add_parser("predict", help="function masks for depth images -> COCO results + overlays")
     p.add_argument("--model", required=True, help="model.pt (funcbin export) or a training checkpoint")
@@ -23,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--score-threshold", type=float, default=0.5, help="keep detections scoring at least this (0.5)")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1 ...")
     p.add_argument("--batch-size", type=int, default=1)
-    p.set_defaults(func=_predict)
+    p.set_defaults(func=_predict, outputs=[("out", "dir")], lock="out")
 
     p = sub.add_parser("evaluate", help="COCO segm + bbox AP per category on a dataset split")
     p.add_argument("--model", required=True, help="model.pt (funcbin export) or a training checkpoint")
@@ -34,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--limit", type=int, help="first N images only")
     p.add_argument("--device", default="cpu")
     p.add_argument("--batch-size", type=int, default=2)
-    p.set_defaults(func=_evaluate)
+    p.set_defaults(func=_evaluate, outputs=[("json", "file")])
 
 
 def _positive(args, name: str) -> None:

@@ -15,7 +15,7 @@ def register(subparsers) -> None:
 
     mk = sub.add_parser("make", help="write the built-in parts (rods A-D, bolt) as PLY + .labels.json")
     mk.add_argument("--out", default="labels/parts", help="output folder (default: labels/parts)")
-    mk.set_defaults(func=_make)
+    mk.set_defaults(func=_make, outputs=[("out", "dir")])
 
     ck = sub.add_parser("check", help="check parts against sanity and functional-consistency rules")
     ck.add_argument("files", nargs="+", metavar="FILE", help="mesh (.ply/.obj/.glb), with or without a .labels.json beside it")
@@ -27,7 +27,7 @@ def register(subparsers) -> None:
     sh.add_argument("--out", default=None, help="PNG path (default: FILE with .png)")
     sh.add_argument("--size", type=int, default=400, help="pixels per view (default 400)")
     _load_options(sh)
-    sh.set_defaults(func=_show)
+    sh.set_defaults(func=_show, outputs=[("out", "file")])
 
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 

@@ -141,7 +141,10 @@ def test_trials_on_dataset_frames(tiny_dataset, tmp_path):
     scenes = {json.loads(p.read_text())["scene"]: json.loads(p.read_text())["part"]
               for p in (tiny_dataset / "scenes").glob("*/scene.json")}
     assert scenes[row["scene"]] == "rod_B" and row["frame"] == 0
-    assert row["success"] == 1 or row["reason"] in REASONS
+    # the trial ran on that frame's pile: its parts, less the ones the frame has picked away
+    fr = json.loads((tiny_dataset / "scenes" / f"{row['scene']:06d}" / "scene.json").read_text())["frames"][0]
+    assert row["parts"] == len(fr["parts"]) - len(fr.get("removed", []))
+    assert row["reason"] in REASONS or (row["success"] == 1 and row["reason"] == "")
     assert "dataset" in (tmp_path / "o" / "tables.md").read_text()
 
 
@@ -169,3 +172,136 @@ def test_model_detections_become_estimator_masks():
     (m,) = out
     assert (m["category"], m["function"], m["region_class"]) == ("grasping", "grasping", None)
     assert m["mask"].shape == (4, 5) and int(m["mask"].sum()) == 6 and m["part_id"] is None
+
+
+RESUME = """\
+seed: 3
+trials_per_rod: 5
+rods: [rod_A]
+methods: [fc]
+snapshots: 1
+workers: 1
+retries: 0
+second_look: false
+cache_dir: {cache}
+pile: {{parts_min: 3, parts_max: 4}}
+camera: {{width: 320, height: 240, fx_px: 290.0, height_m: 0.75}}
+"""
+
+
+@pytest.fixture(scope="module")
+def straight_trials(tmp_path_factory):
+    from assembly.main import trials
+
+    d = tmp_path_factory.mktemp("resume")
+    cfg = d / "c.yaml"
+    cfg.write_text(RESUME.format(cache=d / "hulls"))
+    return cfg, trials(cfg, out=d / "straight")
+
+
+def test_oracle_masks_put_most_rods_in(straight_trials):
+    """A working pipeline inserts most rods with oracle masks (measured 91 % of 200 with
+    retries, 78.5 % at the first attempt); a broken one inserts none. At 75 % per trial the
+    chance of at most 1 of 5 is 1.6 %, at the measured first-attempt rate 0.7 %."""
+    _, res = straight_trials
+    wins = sum(r["success"] for r in res["rows"])
+    assert len(res["rows"]) == 5 and wins >= 2, [r["reason"] for r in res["rows"]]
+
+
+def test_trials_stopped_then_resumed_equal_the_straight_run(straight_trials, tmp_path, monkeypatch):
+    from assembly import run
+    from assembly.main import trials
+
+    cfg, _ = straight_trials
+    real = run.run_job
+
+    def killed_at_3(c, source, job):
+        if job.trial == 3:
+            raise KeyboardInterrupt  # the run stopped while this pile ran
+        return real(c, source, job)
+
+    monkeypatch.setattr(run, "run_job", killed_at_3)
+    with pytest.raises(KeyboardInterrupt):
+        trials(cfg, out=tmp_path / "r")
+    assert not (tmp_path / "r" / "trials.csv").exists()
+    assert len((tmp_path / "r" / "progress" / "jobs.jsonl").read_text().splitlines()) == 1 + 3
+    monkeypatch.setattr(run, "run_job", real)
+    calls = []
+    monkeypatch.setattr(run, "run_job", lambda c, s, j: calls.append(j.trial) or real(c, s, j))
+    assert main(["trials", "--config", str(cfg), "--oracle", "--out", str(tmp_path / "r"), "--resume"]) == 0
+    assert calls == [3, 4]  # the finished piles are not run again
+    straight = cfg.parent / "straight"
+    for name in ("tables.md", "trials.csv", "config.json", "trials.png"):
+        assert (tmp_path / "r" / name).read_bytes() == (straight / name).read_bytes(), name
+
+
+def test_resume_of_another_config_or_of_nothing_is_refused(straight_trials, tmp_path, capsys):
+    cfg, _ = straight_trials
+    out = str(tmp_path / "x")
+    assert main(["trials", "--config", str(cfg), "--oracle", "--out", out, "--resume"]) == 2
+    assert "drop --resume" in capsys.readouterr().err
+    rc = main(["trials", "--config", str(cfg), "--oracle", "--out", str(cfg.parent / "straight"),
+               "--resume", "--seed", "4"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "another config" in err[0]
+
+
+def test_out_that_is_a_file_is_refused_before_any_trial(straight_trials, tmp_path, capsys, monkeypatch):
+    from assembly import run
+
+    cfg, _ = straight_trials
+    monkeypatch.setattr(run, "run_job", lambda *a: pytest.fail("a trial ran"))
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["trials", "--config", str(cfg), "--oracle", "--out", str(f)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is a file, not a folder" in err[0]
+
+
+def _children(pid: int) -> list[int]:
+    from pathlib import Path
+
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="/proc and prctl")
+def test_a_killed_run_takes_its_pool_workers_with_it(straight_trials, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cfg, _ = straight_trials
+    proc = subprocess.Popen([sys.executable, "-m", "funcbin", "trials", "--config", str(cfg), "--oracle",
+                             "--out", str(tmp_path / "o"), "--workers", "2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 60
+        while len(kids := _children(proc.pid)) < 2 and time.time() < deadline:
+            time.sleep(0.2)
+        assert len(kids) >= 2, "the pool did not start"
+        time.sleep(2.0)  # the workers are into their first piles
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    deadline = time.time() + 15
+    while any(_alive(k) for k in kids) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not [k for k in kids if _alive(k)], "pool workers outlived the killed run"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"

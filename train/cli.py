@@ -19,7 +19,7 @@ def register(subparsers) -> None:
     p.add_argument("--epochs", type=int, help="override the config's epochs")
     p.add_argument("--device", choices=("cpu", "cuda"), help="override the config's device")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
-    p.set_defaults(func=_handler)
+    p.set_defaults(func=_handler, outputs=[("out", "dir")], lock="out")
 
 
 def _handler(args: argparse.Namespace) -> int:

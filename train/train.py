@@ -236,7 +236,10 @@ def main(cfg: TrainConfig, dataset: str | Path, out: str | Path, resume: bool = 
     ckpt = None
     if ckpt_path.exists() and not resume:
         raise UserError(f"{out}: holds a training run (last.pt); pass --resume to continue it or choose another --out")
-    if resume and ckpt_path.exists():
+    if resume and not ckpt_path.exists():
+        raise UserError(f"--resume: {out} holds no last.pt to continue; drop --resume to start a new run "
+                        "there, or give the run folder that holds it")
+    if resume:
         ckpt = load_checkpoint(ckpt_path)
         if ckpt.get("categories") != categories:
             raise UserError(f"{ckpt_path}: the model was trained on categories "
@@ -318,8 +321,6 @@ def _train(cfg, dataset, out, resume, ckpt, device, rank, world, per_rank, train
         history = list(ckpt.get("metrics", {}).get("history", []))
         best = float(ckpt.get("metrics", {}).get("best_segm_AP", -1.0))
         log.info("resuming %s after epoch %d (step %d)", out, start_epoch, step)
-    elif resume:
-        log.info("--resume: no checkpoint in %s yet; starting from scratch", out)
     if start_epoch >= cfg.epochs:
         log.info("%s: already trained for %d epochs", out, start_epoch)
         return history[-1] if history else {}
