@@ -70,7 +70,7 @@ class TrialsConfig:
     trials_per_rod: int = 3
     rods: list[str] = field(default_factory=lambda: ["rod_A", "rod_B", "rod_C", "rod_D"])
     methods: list[str] = field(default_factory=lambda: ["baseline", "fc_or", "fc", "or"])
-    parts_dir: str = "labels/parts"
+    parts_dir: str = ""  # folder of <rod>.ply parts; empty = the built-in parts
     cache_dir: str = ".cache/funcbin/hulls"
     estimator: str | None = None  # estimator YAML; the method presets override its method/weights
     estimator_overrides: dict = field(default_factory=dict)  # top-level estimator keys, merged

@@ -19,7 +19,7 @@ BIN = {"inner_size_m": [0.4, 0.3], "wall_height_m": 0.12, "wall_thickness_m": 0.
 RODS = ("rod_A", "rod_B", "rod_C", "rod_D")
 
 
-def jaw_sensitivity(parts_dir: str = "labels/parts", cache_dir: str = ".cache/funcbin/hulls",
+def jaw_sensitivity(parts_dir: str = "", cache_dir: str = ".cache/funcbin/hulls",
                     offsets_deg=(0.0, 10.0, 20.0)) -> list[dict]:
     """One trial per rod, bar position (30/50/70 % along the bar) and jaw offset."""
     from assembly.trial import TrialConfig, TrialScene, run_trial
@@ -28,7 +28,9 @@ def jaw_sensitivity(parts_dir: str = "labels/parts", cache_dir: str = ".cache/fu
 
     rows = []
     for rod in RODS:
-        part = load_part(f"{parts_dir}/{rod}.ply")
+        from funcbin.paths import parts_dir as resolve_parts
+
+        part = load_part(resolve_parts(parts_dir) / f"{rod}.ply")
         obj = str(collision_obj(part, cache_dir))
         lo, hi = np.asarray(part.mesh.bounds)
         big, small = part.region("big_end_hole").hole, part.region("small_end_hole").hole

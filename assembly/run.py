@@ -54,12 +54,13 @@ def _part(cfg: TrialsConfig, rod: str):
         from datagen.decompose import collision_obj
         from datagen.render import Renderer
         from datagen.scene import bin_boxes
+        from funcbin.paths import parts_dir
         from labels import load_part
 
-        path = Path(cfg.parts_dir) / f"{rod}.ply"
+        path = parts_dir(cfg.parts_dir) / f"{rod}.ply"
         if not path.is_file():
-            raise UserError(f"{path}: part file not found; rods: names of labels/parts/*.ply, "
-                            "or run `make parts`")
+            raise UserError(f"{path}: part file not found; rods: the names of {path.parent}/*.ply "
+                            "(set parts_dir: to your parts folder)")
         part = load_part(path)
         obj = collision_obj(part, cfg.cache_dir)
         p = cfg.pile
@@ -182,12 +183,14 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
                     a_masks, a_objects = _masks_of(cfg, source, a_maps, part)
                 found, w = [], ""
                 try:
-                    found = estimate(a_maps["depth_m"], a_maps["K"], a_masks, est_cfg, a_maps["T_world_cam"],
-                                     objects=a_objects, avoid_world=tried or None,
-                                     mask_source="oracle" if source.masks == "oracle" else "model")["candidates"]
+                    e = estimate(a_maps["depth_m"], a_maps["K"], a_masks, est_cfg, a_maps["T_world_cam"],
+                                 objects=a_objects, avoid_world=tried or None,
+                                 mask_source="oracle" if source.masks == "oracle" else "model")
+                    found, w = e["candidates"], e.get("reason", "")
                 except UserError as e:
                     w = str(e)
-                    log.debug("%s trial %d %s: no estimate: %s", job.rod, job.trial, method, e)
+                if not found:
+                    log.debug("%s trial %d %s: no estimate: %s", job.rod, job.trial, method, w)
                 fresh = False
             c = _untried(found, tried)
             if reasons and c is None:

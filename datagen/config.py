@@ -93,6 +93,9 @@ class PhysicsConfig:
                 raise ValueError(f"physics.{k}: must be >= 0")
 
 
+MAX_CAMERA_PX = 4096 * 3072
+
+
 @dataclass
 class CameraConfig:
     """A pinhole camera (OpenCV frame) above the bin looking at ``target_m``.
@@ -115,6 +118,9 @@ class CameraConfig:
     def __post_init__(self):
         if self.width < 8 or self.height < 8:
             raise ValueError("camera.width/height: at least 8 pixels")
+        if self.width * self.height > MAX_CAMERA_PX:
+            raise ValueError(f"camera.width/height: {self.width} x {self.height} is over {MAX_CAMERA_PX:,} "
+                             "pixels (depth cameras give at most 4096 x 3072); give the camera's own size")
         if self.fx <= 0 or self.fy <= 0:
             raise ValueError("camera.fx/fy: must be > 0 pixels")
         if self.height_m <= 0:

@@ -55,7 +55,9 @@ def collision_obj(
     params = {"method": method, "sectors": int(sectors), "coacd_threshold": float(coacd_threshold),
               "max_excess": float(max_excess), "version": VERSION}
     key = part_hash(part, params)
-    cache_dir = Path(cache_dir)
+    from funcbin.paths import cache_dir as resolve_cache
+
+    cache_dir = resolve_cache(cache_dir)
     path = cache_dir / f"{part.name}.{key[:16]}.obj"
     if path.is_file():
         return path

@@ -56,8 +56,16 @@ def load_frame(dataset_dir: str | Path, scene: int, frame: int) -> dict:
     base = Path(dataset_dir) / "scenes" / f"{int(scene):06d}"
     stem = f"f{int(frame):02d}"
     out = {"depth_m": read_depth_png(base / f"{stem}.depth.png", "regenerate the scene")}
+    cam = fr["camera"]
+    want = (cam.get("height"), cam.get("width"))
     for key in MAPS:
         out[key] = _png(base / f"{stem}.{key}.png")
+    for key in ("depth_m", *MAPS):
+        shape = out[key].shape[:2]
+        if None not in want and shape != want:
+            name = f"{stem}.{'depth' if key == 'depth_m' else key}.png"
+            raise UserError(f"{base / name}: is {shape[0]}x{shape[1]} but its camera is {want[0]}x{want[1]} "
+                            "(scene.json); the file was replaced or resized: regenerate the scene")
     out["K"] = np.asarray(fr["camera"]["K"], dtype=np.float64)
     out["T_world_cam"] = np.asarray(fr["camera"]["T_world_cam"], dtype=np.float64)
     out["frame"] = fr

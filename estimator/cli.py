@@ -86,8 +86,9 @@ def _estimate(args) -> int:
     frames = [(args.scene, args.frame)] if args.scene is not None else _frames(args)
     summary = run(src, frames, cfg, Path(args.out), fail_fast=args.scene is not None)
     if args.scene is not None:
-        est_n = summary["frames"][0]["candidates"]
-        print(f"{Path(args.out) / frame_name(args.scene, args.frame)}.estimate.json: {est_n} candidates")
+        f = summary["frames"][0]
+        why = f" ({f['reason']})" if f.get("reason") else ""
+        print(f"{Path(args.out) / frame_name(args.scene, args.frame)}.estimate.json: {f['candidates']} candidates{why}")
     else:
         ok = sum(1 for f in summary["frames"] if f["candidates"])
         print(f"{args.out}: {ok} of {len(frames)} frames with a candidate (summary.json)")

@@ -50,6 +50,11 @@ def to_metres(depth, cfg: EstimatorConfig) -> np.ndarray:
     return d
 
 
+class NoEstimate(Exception):
+    """Nothing to estimate in a frame (nothing detected, no grasping region, no hole): a
+    result, not bad input. ``estimate`` returns it as ``candidates: []`` and ``reason``."""
+
+
 def _check_inputs(depth, K, masks, objects):
     if depth.ndim != 2:
         raise UserError(f"depth: expected an (H, W) image, got shape {depth.shape}; pass one depth map")
@@ -548,7 +553,7 @@ def _view_cos(point: np.ndarray, normal: np.ndarray) -> float:
 
 def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
     if not masks:
-        raise UserError(
+        raise NoEstimate(
             "masks: empty scene: no function masks (nothing in view, or the model detected "
             "nothing above min_score); nothing to estimate in this frame"
         )
@@ -566,14 +571,14 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
     # when no candidate on a closed ring has a clear path (it saves their Graspability)
     fallback = cfg.open_ring_fallback and not cfg.action_from_masks
     if not grasping:
-        raise UserError(
+        raise NoEstimate(
             "masks: no grasping region (none, or all smaller than min_region_px); "
             "G needs at least one 'grasping' mask"
         )
     if fallback and not action:  # no closed ring at all: the open rings are all there is
         action, fallback = _from_hole_masks(pending, depth, K, cfg), False
     if not action:
-        raise UserError(
+        raise NoEstimate(
             "masks: no action region: no action_assist ring encloses a hole and no action mask "
             f"of classes {sorted(cfg.action_classes) or 'any'}; A needs one"
         )
@@ -613,7 +618,7 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
                 peaks[i] = _clear_grasp(depth, K, g.mask, cfg, g.bbox, hints[i], T_world_cam, keep)
             peak, G = peaks[i]
             if peak is None:
-                log.info("action region %d: its grasping region %d has no graspable position", j, i)
+                log.debug("action region %d: its grasping region %d has no graspable position", j, i)
                 continue
             y = grasping[i]
             part = y.part_id
@@ -659,7 +664,7 @@ def _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep=None):
             "or use method: function"
         )
     if not objects:
-        raise UserError("objects: empty scene: no object masks; nothing to estimate in this frame")
+        raise NoEstimate("objects: empty scene: no object masks; nothing to estimate in this frame")
     cands = []
     cos_max = np.cos(np.radians(cfg.max_tilt_deg))
     for i, o in enumerate(objects):
@@ -786,19 +791,19 @@ def estimate(
     keep = None
     if avoid_world is not None and T_world_cam is not None:
         keep = avoid_mask(depth.shape, K, T_world_cam, avoid_world, cfg.gripper.finger_width_m)
-    if cfg.method == "function":
-        cands = _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep)
-    else:
-        cands = _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep)
+    reason = None
+    try:
+        if cfg.method == "function":
+            cands = _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep)
+        else:
+            cands = _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep)
+    except NoEstimate as e:
+        cands, reason = [], str(e)
     keyed = [(rank_key(c, cfg), c) for c in cands]
     keyed.sort(key=lambda kc: kc[0])
     cands = [c for _, c in keyed]
+    out = {"scene": scene, "frame": frame, "method": cfg.method, "masks": mask_source, "candidates": cands}
     if not cands:
-        log.warning("no graspable candidate in this frame")
-    return {
-        "scene": scene,
-        "frame": frame,
-        "method": cfg.method,
-        "masks": mask_source,
-        "candidates": cands,
-    }
+        out["reason"] = reason or "no graspable candidate"
+        log.debug("no estimate in this frame: %s", out["reason"])
+    return out

@@ -119,9 +119,8 @@ def run(source: MaskSource, frames: list[tuple[int, int]], cfg: EstimatorConfig,
             summary["frames"].append({"scene": scene, "frame": frame, "candidates": 0, "error": est})
             continue
         write_frame(out_dir, fr, est)
-        summary["frames"].append(
-            {"scene": scene, "frame": frame, "candidates": len(est["candidates"]), "error": None}
-        )
+        summary["frames"].append({"scene": scene, "frame": frame, "candidates": len(est["candidates"]),
+                                  "error": None, **({"reason": est["reason"]} if "reason" in est else {})})
     write_json(out_dir / "config.json", to_dict(cfg))
     if len(frames) > 1:
         write_json(out_dir / "summary.json", summary)
@@ -148,6 +147,6 @@ def evaluate(source: MaskSource, frames: list[tuple[int, int]], cfg: EstimatorCo
             elif est["candidates"]:
                 row["metrics"] = ev.score_candidate(est["candidates"][0], truth)
             else:
-                row["error"] = "no graspable candidate"
+                row["error"] = est["reason"]
             rows[c.method].append(row)
     return {"rows": rows, "summary": {m: ev.summarise(r) for m, r in rows.items()}}

@@ -91,8 +91,12 @@ class OracleMasks:
     def _split(self, split: str):
         if split not in self._coco:
             d = self.root / "annotations"
-            fn = _read_json(d / f"functions_{split}.json", f"function annotations of split {split!r}")
-            ob = _read_json(d / f"objects_{split}.json", f"object annotations of split {split!r}")
+            from funcbin import coco
+
+            fn = coco.check(_read_json(d / f"functions_{split}.json", f"function annotations of split {split!r}"),
+                            d / f"functions_{split}.json")
+            ob = coco.check(_read_json(d / f"objects_{split}.json", f"object annotations of split {split!r}"),
+                            d / f"objects_{split}.json")
             index: dict[tuple[int, int], int] = {
                 (int(im["scene"]), int(im["frame"])): int(im["id"]) for im in fn["images"]
             }

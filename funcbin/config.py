@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from pathlib import Path
@@ -74,6 +75,8 @@ def _convert(tp, value, source: str, key: str):
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise UserError(f"{source}: {key}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise UserError(f"{source}: {key}: {value!r} is not a finite number; give a value")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):

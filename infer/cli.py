@@ -44,6 +44,14 @@ def _positive(args, name: str) -> None:
         raise UserError(f"--{name.replace('_', '-')}: must be at least 1")
 
 
+def _fraction(args, name: str) -> None:
+    from funcbin.errors import UserError
+
+    v = getattr(args, name)
+    if not 0.0 <= v <= 1.0:
+        raise UserError(f"--{name.replace('_', '-')} {v:g}: a detection score is between 0 and 1")
+
+
 def _export(args) -> int:
     from infer.export import Tolerance, export
 
@@ -62,6 +70,7 @@ def _predict(args) -> int:
     from infer.predict import predict_files
 
     _positive(args, "batch_size")
+    _fraction(args, "score_threshold")
     predictor = infer.load(args.model, device=args.device, batch_size=args.batch_size)
     n = predict_files(predictor, args.inputs, args.out, score_threshold=args.score_threshold)
     print(f"{n['images']} images, {n['detections']} detections >= {args.score_threshold} -> {args.out}/results.json, overlays/")
@@ -76,6 +85,7 @@ def _evaluate(args) -> int:
 
     _positive(args, "batch_size")
     _positive(args, "limit")
+    _fraction(args, "score_threshold")
     predictor = infer.load(args.model, device=args.device, batch_size=args.batch_size)
     report = evaluate_split(predictor, args.dataset, args.split, args.score_threshold, args.limit)
     report["model"] = str(args.model)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from funcbin import coco
 from funcbin.errors import UserError
 
 
@@ -31,9 +32,38 @@ def read_depth(path: str | Path) -> np.ndarray:
         if np.issubdtype(arr.dtype, np.integer):
             return mm_to_m(arr)
         if np.issubdtype(arr.dtype, np.floating):
-            return np.nan_to_num(arr.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+            return _float_metres(arr, path)
         raise UserError(f"{path}: dtype {arr.dtype} is neither float metres nor integer millimetres")
-    return read_depth_png(path, "give a uint16 depth PNG in millimetres or an .npy")
+    return _some_depth(read_depth_png(path, "give a uint16 depth PNG in millimetres or an .npy"), path)
+
+
+# a bin-picking depth camera sees at most a few metres: a float frame whose median valid
+# depth is beyond this is in millimetres, not metres
+MAX_METRES = 20.0
+
+
+def _float_metres(arr: np.ndarray, path: Path) -> np.ndarray:
+    d = np.nan_to_num(arr.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    valid = d[d > 0]
+    if valid.size and float(np.median(valid)) > MAX_METRES:
+        raise UserError(f"{path}: float depths of median {float(np.median(valid)):.0f} look like millimetres; "
+                        "a float .npy holds metres (divide by 1000) or save integer millimetres")
+    return _some_depth(d, path)
+
+
+def _some_depth(d: np.ndarray, path: Path) -> np.ndarray:
+    if not (d > 0).any():
+        raise UserError(f"{path}: no pixel has a depth measurement (all 0 or NaN); check the camera's output")
+    return d
+
+
+def check_size(depth: np.ndarray, image: dict, path) -> np.ndarray:
+    """``depth`` unchanged if it has the size its COCO ``image`` record gives, else a UserError."""
+    want = (image.get("height"), image.get("width"))
+    if None not in want and depth.shape != want:
+        raise UserError(f"{path}: depth is {depth.shape[0]}x{depth.shape[1]} but its dataset says "
+                        f"{want[0]}x{want[1]}; the image was replaced or resized: regenerate that scene")
+    return depth
 
 
 def find_dataset_root(path: str | Path) -> Path | None:
@@ -61,10 +91,7 @@ def load_coco(path: str | Path) -> dict:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError) as e:
         raise UserError(f"{path}: not readable COCO JSON ({e})") from None
-    for key in ("images", "annotations", "categories"):
-        if key not in data:
-            raise UserError(f"{path}: COCO file without {key!r}")
-    return data
+    return coco.check(data, path)
 
 
 def dataset_images(root: str | Path) -> dict[str, dict]:

@@ -89,7 +89,7 @@ def evaluate_split(predictor, dataset: str | Path, split: str = "test", score_th
                    limit: int | None = None) -> dict:
     """COCOeval segm + bbox AP of ``predictor`` on a dataset split: functions_{split}.json,
     or objects_{split}.json for a whole-part model (model.json task "objects")."""
-    from infer.data import load_coco, read_depth, split_file
+    from infer.data import check_size, load_coco, read_depth, split_file
     from infer.results import check_categories, coco_eval, to_coco
 
     gt_path = split_file(dataset, split, predictor.meta.get("task", "functions"))
@@ -105,7 +105,8 @@ def evaluate_split(predictor, dataset: str | Path, split: str = "test", score_th
     batch = max(1, predictor.batch_size)
     for i in tqdm(range(0, len(images), batch), desc=f"evaluate {split}", unit="batch"):
         chunk = images[i : i + batch]
-        depths = [read_depth(Path(dataset) / im["file_name"]) for im in chunk]
+        depths = [check_size(read_depth(Path(dataset) / im["file_name"]), im, Path(dataset) / im["file_name"])
+                  for im in chunk]
         for im, det in zip(chunk, predictor(depths, score_threshold=score_threshold), strict=True):
             results.extend(to_coco(det, im["id"], predictor.mask_threshold))
     report = coco_eval(gt, results)

@@ -89,9 +89,12 @@ def _check(args) -> int:
 def _show(args) -> int:
     from pathlib import Path
 
+    from funcbin.errors import UserError
     from labels.partio import load_part
     from labels.show import render_part_png
 
+    if not 16 <= args.size <= 4096:
+        raise UserError(f"--size {args.size}: give the pixels per view, 16 to 4096 (default 400)")
     _quiet_trimesh()
     part = load_part(args.file, family=args.family, tolerance=args.tolerance, validate=False)
     out = Path(args.out) if args.out else Path(args.file).with_suffix(".png")

@@ -183,8 +183,7 @@ def test_an_open_ring_gives_no_action_region_unless_its_hole_mask_is_used():
     rows = np.nonzero(cut.any(axis=1))[0]
     cut[rows[len(rows) // 2] - 2 : rows[len(rows) // 2] + 2, :] = False
     broken = [dict(m, mask=cut) if m is ring else m for m in masks]
-    with pytest.raises(UserError, match="no action region"):
-        estimate(depth, K, broken, EstimatorConfig(open_ring_fallback=False))
+    assert _no_estimate(estimate(depth, K, broken, EstimatorConfig(open_ring_fallback=False)), "no action region")
     # by default the hole mask still gives a candidate, a last resort (open_ring_fallback)
     c = estimate(depth, K, broken, EstimatorConfig())["candidates"][0]
     assert np.linalg.norm(np.array(c["A"]["position_cam"]) - ROD.big_centre) < 1.5e-3
@@ -198,8 +197,11 @@ def test_an_open_ring_gives_no_action_region_unless_its_hole_mask_is_used():
     assert np.linalg.norm(np.array(c["A"]["position_cam"]) - ROD.big_centre) < 1.5e-3
     # without hole masks the open ring gives nothing
     no_holes = [m for m in broken if m["function"] != "action"]
-    with pytest.raises(UserError, match="no action region"):
-        estimate(depth, K, no_holes, on)
+    assert _no_estimate(estimate(depth, K, no_holes, on), "no action region")
+
+
+def _no_estimate(est: dict, why: str) -> bool:
+    return est["candidates"] == [] and why in est["reason"]
 
 
 def test_bad_input_is_one_clear_error():
@@ -207,10 +209,11 @@ def test_bad_input_is_one_clear_error():
     small = [dict(m, mask=m["mask"][:240, :320]) for m in masks]
     with pytest.raises(UserError, match=r"masks\[0\]: mask is 240x320 but the depth image is 480x640"):
         estimate(depth, K, small, EstimatorConfig())
-    with pytest.raises(UserError, match="no grasping region"):
-        estimate(depth, K, [m for m in masks if m["function"] != "grasping"], EstimatorConfig())
-    with pytest.raises(UserError, match="empty scene"):
-        estimate(depth, K, [], EstimatorConfig())
+    # nothing to estimate is a result with its reason, not bad input
+    no_grasp = [m for m in masks if m["function"] != "grasping"]
+    assert _no_estimate(estimate(depth, K, no_grasp, EstimatorConfig()), "no grasping region")
+    assert _no_estimate(estimate(depth, K, [], EstimatorConfig()), "no function masks")
+    assert _no_estimate(estimate(depth, K, masks, EstimatorConfig(method="baseline"), objects=[]), "no object masks")
     with pytest.raises(UserError, match="empty scene"):
         estimate(np.zeros_like(depth), K, masks, EstimatorConfig())
     with pytest.raises(UserError, match="w3"):
@@ -279,8 +282,7 @@ def test_obliquely_seen_holes_are_left_out():
     depth, _, _, masks, _ = _scene([rod])
     c = estimate(depth, K, masks, EstimatorConfig())["candidates"][0]
     assert np.linalg.norm(np.array(c["A"]["position_cam"]) - rod.big_centre) < 1.5e-3
-    with pytest.raises(UserError, match="no action region"):
-        estimate(depth, K, masks, EstimatorConfig(max_tilt_deg=20.0))
+    assert _no_estimate(estimate(depth, K, masks, EstimatorConfig(max_tilt_deg=20.0)), "no action region")
 
 
 def test_model_detections_become_masks_with_taxonomy_functions():

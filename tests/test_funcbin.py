@@ -111,3 +111,30 @@ def test_help_is_fast_and_imports_nothing_heavy():
     heavy, _ = out.stdout.rsplit(" ", 1)
     assert heavy == "[]"
     assert time.time() - t < 3.0
+
+
+@pytest.mark.parametrize("yaml_text, expect", [
+    ("camera: {fx: .nan}\n", "camera.fx: nan is not a finite number"),
+    ("camera: {width: 100000, height: 100000}\n", "camera.width/height: 100000 x 100000 is over"),
+])
+def test_dataset_config_values_that_crashed_are_one_line(tmp_path, capsys, yaml_text, expect):
+    from funcbin.cli import main
+
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(yaml_text)
+    assert main(["dataset", "--config", str(cfg), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and expect in err[0], err
+    assert not (tmp_path / "o").exists()  # and a fixed re-run is not blocked
+
+
+def test_model_and_show_sizes_are_checked(tmp_path, capsys):
+    from funcbin.cli import main
+
+    cfg = tmp_path / "t.yaml"
+    cfg.write_text("model: {min_size: 0}\n")
+    assert main(["train", "--config", str(cfg), "--dataset", str(tmp_path), "--out", str(tmp_path / "r")]) == 2
+    assert "model.min_size/max_size" in capsys.readouterr().err
+    part = __import__("funcbin.paths", fromlist=["x"]).BUILTIN_PARTS / "rod_A.ply"
+    assert main(["parts", "show", str(part), "--size", "0", "--out", str(tmp_path / "p.png")]) == 2
+    assert "--size 0" in capsys.readouterr().err

@@ -195,19 +195,24 @@ def test_predict_on_dataset_scenes_writes_results_cocoeval_accepts(bundle, tiny_
     ids = [im["id"] for im in images]
     assert results and {r["image_id"] for r in results} == set(ids)  # the dataset's ids, not 1..n
     gt = COCO(str(gt_file))
+    # every result mask is an RLE of its image's size, and COCOeval scores them (a number)
+    sizes = {im["id"]: [im["height"], im["width"]] for im in images}
+    assert all(r["segmentation"]["size"] == sizes[r["image_id"]] for r in results)
     ev = COCOeval(gt, gt.loadRes(results), "segm")
+    ev.params.imgIds = ids
     ev.evaluate()
     ev.accumulate()
+    assert ev.eval["precision"].shape[2] == len(gt.getCatIds())
     written = json.loads((tmp_path / "p" / "images.json").read_text())["images"]
     assert [im["id"] for im in written] == ids
     over = cv2.imread(str(tmp_path / "p" / written[0]["overlay"]))
     assert over.shape == (images[0]["height"], images[0]["width"], 3)
     # inputs not all of one dataset (a PNG and an .npy in metres): ids 1..n in order;
-    # nothing detected at score >= 2: the overlay is the eq. 1 grey image itself
+    # nothing detected at score >= 1: the overlay is the eq. 1 grey image itself
     png = str(dataset / "scenes/000007/f00.depth.png")
     np.save(tmp_path / "cam.npy", _scene(8)[0])
     assert cli(["predict", "--model", str(bundle), png, str(tmp_path / "cam.npy"), "--out", str(tmp_path / "q"),
-                "--score-threshold", "2"]) == 0
+                "--score-threshold", "1"]) == 0
     written = json.loads((tmp_path / "q" / "images.json").read_text())["images"]
     assert [(im["id"], im["overlay"]) for im in written] == [(1, "overlays/f00.overlay.png"), (2, "overlays/cam.overlay.png")]
     grey = cv2.imread(str(tmp_path / "q" / "overlays" / "f00.overlay.png"))
@@ -251,11 +256,16 @@ def test_evaluate_prints_table_and_writes_json(bundle, tiny_dataset, dataset, tm
     out = capsys.readouterr().out
     rep = json.loads((tmp_path / "ev.json").read_text())
     assert rep["images"] == 2 and rep["detections"] > 0
+    # a category with ground truth in the two images gets an AP; one without gets none
+    gt = json.loads((tiny_dataset / "annotations" / "functions_test.json").read_text())
+    ids = {im["id"] for im in gt["images"][:2]}
+    present = {a["category_id"] for a in gt["annotations"] if a["image_id"] in ids}
+    assert present
     for c in taxonomy.categories(FAMILY):
         assert c["name"] in out
         for t in ("segm", "bbox"):
             ap = rep[t]["per_category"][c["name"]]["AP"]
-            assert ap is None or 0.0 <= ap <= 1.0
+            assert (ap is not None and 0.0 <= ap <= 1.0) if c["id"] in present else ap is None, (c, ap)
     assert cli(["evaluate", "--model", str(bundle), "--dataset", str(dataset), "--split", "val"]) == 2
     assert "no annotations for split 'val'" in capsys.readouterr().err
 
@@ -401,3 +411,31 @@ def test_mask_threshold_goes_from_the_model_config_to_the_predictor_results_and_
     assert [m["mask"].sum() for m in own] == [int((m >= 0.3).sum()) for m in det["masks"]]
     assert [m["mask"].sum() for m in given] == [int((m >= 0.9).sum()) for m in det["masks"]]
     assert sum(m["mask"].sum() for m in own) > sum(m["mask"].sum() for m in given)  # soft masks: the cut matters
+
+
+def test_depth_files_that_would_give_silent_nonsense_are_refused(bundle, tiny_dataset, tmp_path, capsys):
+    import shutil
+
+    d = _scene(8)[0]
+    np.save(tmp_path / "mm.npy", d * 1000.0)  # float millimetres
+    np.save(tmp_path / "nan.npy", np.full_like(d, np.nan))
+    for name, why in (("mm.npy", "look like millimetres"), ("nan.npy", "no pixel has a depth")):
+        assert cli(["predict", "--model", str(bundle), str(tmp_path / name), "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and name in err[0] and why in err[0], err
+    assert not (tmp_path / "o").exists()
+    # a dataset whose depth image was replaced by one of another size: evaluate says which
+    ds = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, ds)
+    im = json.loads((ds / "annotations" / "functions_test.json").read_text())["images"][0]
+    cv2.imwrite(str(ds / im["file_name"]), np.full((50, 60), 700, np.uint16))
+    assert cli(["evaluate", "--model", str(bundle), "--dataset", str(ds), "--split", "test", "--limit", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]  # after the progress bar
+    assert err.startswith("funcbin evaluate: error: ") and "is 50x60 but its dataset says" in err, err
+    # a COCO file without a key the readers need
+    ann = ds / "annotations" / "functions_test.json"
+    coco = json.loads(ann.read_text())
+    del coco["annotations"][0]["segmentation"]
+    ann.write_text(json.dumps(coco))
+    assert cli(["evaluate", "--model", str(bundle), "--dataset", str(ds), "--split", "test"]) == 2
+    assert "annotations[0] has no 'segmentation'" in capsys.readouterr().err

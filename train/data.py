@@ -75,11 +75,17 @@ class Split:
 def _load_coco(path: Path):
     from pycocotools.coco import COCO
 
+    from funcbin import coco
+
+    try:
+        data = coco.check(json.loads(path.read_text(encoding="utf-8")), path)
+    except (OSError, ValueError) as e:
+        raise UserError(f"{path}: not a COCO annotation file ({e}); regenerate the dataset") from None
     with contextlib.redirect_stdout(io.StringIO()):
-        try:
-            return COCO(str(path))
-        except (json.JSONDecodeError, KeyError, TypeError, AssertionError) as e:
-            raise UserError(f"{path}: not a COCO annotation file ({e}); regenerate the dataset") from None
+        c = COCO()
+        c.dataset = data
+        c.createIndex()
+    return c
 
 
 def dataset_manifest(root: str | Path) -> dict:

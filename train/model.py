@@ -71,6 +71,11 @@ class ModelConfig:
             raise ValueError("model.anchor_sizes: give 5 positive sizes, one per FPN level (P2..P6)")
         if not 7 <= self.mask_roi_size <= 56:
             raise ValueError("model.mask_roi_size: give a grid side between 7 and 56 (torchvision's is 14)")
+        if not 32 <= self.min_size <= self.max_size:
+            raise ValueError(f"model.min_size/max_size: need 32 <= min_size <= max_size (got {self.min_size}, "
+                             f"{self.max_size}); the frame's short side and long side in px, e.g. 480, 640")
+        if self.box_detections_per_img < 1:
+            raise ValueError("model.box_detections_per_img: must be >= 1")
         if not 0.0 < self.mask_threshold < 1.0:
             raise ValueError("model.mask_threshold: give a mask probability between 0 and 1 (0.5 is usual)")
         if self.mask_head_layers and (self.arch.startswith("maskrcnn_resnet50") or min(self.mask_head_layers) <= 0):
