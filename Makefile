@@ -5,7 +5,7 @@ CONFIG  ?= configs/datasets/default.yaml
 DATASET ?= data/default
 JOBS    ?= 2
 
-.PHONY: install dataset parts test lint train trials bench bench-datagen bench-train bench-infer bench-estimator clean
+.PHONY: install dataset parts test lint train export trials trials-paper bench bench-datagen bench-train bench-infer bench-estimator clean
 
 install: $(STAMP)
 
@@ -28,11 +28,27 @@ test: $(STAMP)
 lint: $(STAMP)
 	.venv/bin/ruff check .
 
-train: $(STAMP)
-	.venv/bin/funcbin train --config $$($(PY) -c "import torch;print('configs/train/paper.yaml' if torch.cuda.is_available() else 'configs/train/cpu_small.yaml')") --dataset $(DATASET) --out runs/train
+CUDA     = $$($(PY) -c "import torch;print(int(torch.cuda.is_available()))")
+MODEL   ?= runs/export/model.pt
+OBJECTS ?= runs/export/objects.pt
 
+# both models the estimator and the trials need: function regions, then whole parts
+train: $(STAMP)
+	.venv/bin/funcbin train --config $$(test $(CUDA) = 1 && echo configs/train/paper.yaml || echo configs/train/cpu_small.yaml) --dataset $(DATASET) --out runs/train
+	.venv/bin/funcbin train --config $$(test $(CUDA) = 1 && echo configs/train/paper.yaml || echo configs/train/cpu_objects.yaml) --task objects --dataset $(DATASET) --out runs/train_objects
+
+export: $(STAMP)
+	.venv/bin/funcbin export --checkpoint runs/train/last.pt --out $(MODEL) --dataset $(DATASET)
+	.venv/bin/funcbin export --checkpoint runs/train_objects/last.pt --out $(OBJECTS) --dataset $(DATASET)
+
+# a quick smoke run (3 piles a rod): too few trials to separate the methods
 trials: $(STAMP)
 	.venv/bin/funcbin trials --config configs/trials/default.yaml --oracle --out runs/trials
+
+# the paper's Tables 1 and 2: 50 piles a rod a method, on model masks, then the oracle reference
+trials-paper: $(STAMP)
+	.venv/bin/funcbin trials --config configs/trials/paper.yaml --model $(MODEL) --objects-model $(OBJECTS) --out runs/trials-paper/model
+	.venv/bin/funcbin trials --config configs/trials/paper.yaml --oracle --out runs/trials-paper/oracle
 
 bench: bench-datagen bench-train bench-infer bench-estimator
 

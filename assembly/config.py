@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from assembly.trial import TrialConfig
+from datagen.sensor import SensorConfig
 from funcbin.config import from_dict, load_yaml
 
 # the paper's comparisons: Table 1 (baseline vs ours) and Table 2 (eq. 2 ablation)
@@ -76,6 +77,9 @@ class TrialsConfig:
     estimator_overrides: dict = field(default_factory=dict)  # top-level estimator keys, merged
     pile: PileConfig = field(default_factory=PileConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
+    # the cell camera's depth error (datagen's sensor model; off = exact depth), then whole
+    # millimetres: the depth the robot's estimator and model receive on the piles it images
+    sensor: SensorConfig = field(default_factory=SensorConfig)
     trial: TrialConfig = field(default_factory=TrialConfig)
     snapshots: int = 4  # trials pictured (the first of each rod, then more)
     workers: int = 2

@@ -63,7 +63,7 @@ def estimate_errors(n: int = 5, config: str = "configs/trials/default.yaml") -> 
     for ri, rod in enumerate(cfg.rods):
         part, obj, rend = R._part(cfg, rod)
         for i in range(n):
-            poses, _, maps = R._scene_of(cfg, R.Job(rod, ri, i, False), part, obj, rend)
+            poses, _, maps = R._scene_of(cfg, job := R.Job(rod, ri, i, False), part, obj, rend, R._camera_rng(cfg, job))
             masks, objects = oracle_masks(maps, part)
             est = estimate(maps["depth_m"], maps["K"], masks, R._estimator_cfg(cfg, "fc_or"),
                            maps["T_world_cam"], objects=objects)

@@ -23,7 +23,7 @@ def trials(config: str | Path | None, out: str | Path, model: str | None = None,
            workers: int | None = None, trials_per_rod: int | None = None,
            seed: int | None = None, resume: bool = False) -> dict:
     """Run the trials of ``config`` and write ``out``/{tables.md, trials.csv, trials.png,
-    config.json}, each pile's results into ``out``/progress/ as it finishes (``resume``:
+    rates.png, config.json}, each pile's results into ``out``/progress/ as it finishes (``resume``:
     run only the piles missing there). ``model`` None means oracle masks. Returns ``{"rows", "text", "means"}``."""
     cfg = load_trials_config(config)
     over = {k: v for k, v in (("trials_per_rod", trials_per_rod), ("seed", seed)) if v is not None}
@@ -65,8 +65,11 @@ def trials(config: str | Path | None, out: str | Path, model: str | None = None,
         atomic_write(out / "trials.png", lambda p: cv2.imwrite(str(p), pic))
     else:
         (out / "trials.png").unlink(missing_ok=True)  # no stale picture of an older run
+    if not report.rate_plot(rows, cfg.rods, cfg.methods, out / "rates.png"):
+        (out / "rates.png").unlink(missing_ok=True)
     write_json(out / "config.json", resolved)
     write_text(out / "tables.md", text)
     means = {m: report.mean_rate(rows, cfg.rods, m) for m in cfg.methods}
+    first = {m: report.mean_rate(rows, cfg.rods, m, first=True) for m in cfg.methods}
     log.info("%d trials in %.0f s -> %s", len(rows), wall, out)
-    return {"rows": rows, "text": text, "means": means}
+    return {"rows": rows, "text": text, "means": means, "first_attempt": first}

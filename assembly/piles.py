@@ -59,9 +59,19 @@ def camera(cfg: CameraConfig) -> tuple[np.ndarray, np.ndarray]:
     return K, look_at([0.0, 0.0, cfg.height_m], [0.0, 0.0, 0.0])
 
 
-def render(renderer, poses: dict[int, np.ndarray], cfg: CameraConfig) -> dict:
-    """Depth and label maps of ``poses`` (``datagen.render.Renderer``), plus ``K``, ``T_world_cam``."""
+def render(renderer, poses: dict[int, np.ndarray], cfg: CameraConfig, sensor=None,
+           rng: np.random.Generator | None = None) -> dict:
+    """Depth and label maps of ``poses`` (``datagen.render.Renderer``), plus ``K``, ``T_world_cam``.
+
+    With ``sensor`` (``datagen.sensor.SensorConfig``) and ``rng``, ``depth_m`` is what the
+    cell's camera gives: the sensor model (when enabled), then whole millimetres, as a
+    16-bit depth camera and the dataset's PNGs store it. The label maps stay exact."""
     K, T = camera(cfg)
     maps = renderer.render(poses, K, T, cfg.width, cfg.height)
     maps["K"], maps["T_world_cam"] = K, T
+    if sensor is not None:
+        from datagen import sensor as sensor_model
+
+        d = sensor_model.apply(maps["depth_m"], maps["normal_cam"], sensor, rng, K)
+        maps["depth_m"] = (np.rint(d * 1000.0) / 1000.0).astype(np.float32)
     return maps

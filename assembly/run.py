@@ -123,14 +123,20 @@ def model_objects(predictor, depth_m: np.ndarray, est_cfg) -> list[dict]:
     return objects_of(predictor, depth_m, est_cfg.mask_threshold, est_cfg.min_score)
 
 
-def _scene_of(cfg: TrialsConfig, job: Job, part, obj, renderer) -> tuple[dict, dict, dict]:
+def _camera_rng(cfg: TrialsConfig, job: Job) -> np.random.Generator:
+    """The sensor noise of every image taken in ``job`` (a stream of its own: the pile's
+    settling draws from ``[seed, rod, trial]``)."""
+    return np.random.default_rng([cfg.seed, job.rod_index, job.trial, 1])
+
+
+def _scene_of(cfg: TrialsConfig, job: Job, part, obj, renderer, cam_rng) -> tuple[dict, dict, dict]:
     """(poses {k: T}, bin spec, maps with depth_m/instance/region/hole/K/T_world_cam)."""
     from assembly import piles
 
     if job.dataset is None:
         rng = np.random.default_rng([cfg.seed, job.rod_index, job.trial])
         poses = piles.settle_pile(part, obj, cfg.pile, rng)
-        return poses, cfg.pile.bin, piles.render(renderer, poses, cfg.camera)
+        return poses, cfg.pile.bin, piles.render(renderer, poses, cfg.camera, cfg.sensor, cam_rng)
     from datagen.io import load_frame
 
     maps = load_frame(job.dataset, job.scene, job.frame)
@@ -149,7 +155,8 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
     from estimator.estimate import estimate
 
     part, obj, renderer = _part(cfg, job.rod)
-    poses, bin_spec, maps = _scene_of(cfg, job, part, obj, renderer)
+    cam_rng = _camera_rng(cfg, job)
+    poses, bin_spec, maps = _scene_of(cfg, job, part, obj, renderer, cam_rng)
     scene = TrialScene(part, obj, sorted(poses.items()), bin_spec)
     # one inference per pile, shared by the methods (thresholds: the first method's)
     masks, objects = _masks_of(cfg, source, maps, part)
@@ -179,7 +186,7 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
                     a_poses = {k: T for k, T in res.pile_after.items()
                                if in_bin(T[:3, 3], cfg.pile.inner_size_m, cfg.pile.wall_height_m, margin_m=0.01)}
                     a_scene = TrialScene(part, obj, sorted(a_poses.items()), bin_spec)
-                    a_maps = piles.render(renderer, a_poses, cfg.camera)
+                    a_maps = piles.render(renderer, a_poses, cfg.camera, cfg.sensor, cam_rng)
                     a_masks, a_objects = _masks_of(cfg, source, a_maps, part)
                 found, w = [], ""
                 try:
@@ -197,7 +204,7 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
                 break  # nothing new to try: the last failure stands
             cand, why = c, w
             res = run_trial(a_scene, cand, cfg.trial, cid=_client(cfg), snapshots=job.snapshot,
-                            look=_looker(cfg, source, part, renderer, est_cfg) if cfg.second_look else None)
+                            look=_looker(cfg, source, part, renderer, est_cfg, cam_rng) if cfg.second_look else None)
             reasons.append(res.reason or "success")
             if res.success or res.pile_after is None or res.tried_g is None:
                 break
@@ -215,7 +222,7 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
     return rows, images
 
 
-def _looker(cfg: TrialsConfig, source: Source, part, renderer, est_cfg):
+def _looker(cfg: TrialsConfig, source: Source, part, renderer, est_cfg, cam_rng):
     """The second look for ``run_trial``: the cell's camera images the part held above the
     bin (rendered alone at its pose in the grip, the gripper's palm and pads in front of
     it), masks come from the same source as the pile's, and the method measures its action
@@ -225,7 +232,7 @@ def _looker(cfg: TrialsConfig, source: Source, part, renderer, est_cfg):
     from estimator.estimate import action_points
 
     def look(pid, T_world_part, boxes, a_expected):
-        maps = piles.render(renderer, {int(pid): T_world_part}, cfg.camera)
+        maps = piles.render(renderer, {int(pid): T_world_part}, cfg.camera, cfg.sensor, cam_rng)
         occlude(maps, box_depth(maps["K"], maps["T_world_cam"], cfg.camera.width, cfg.camera.height, boxes))
         masks, objects = _masks_of(cfg, source, maps, part)
         try:

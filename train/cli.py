@@ -18,6 +18,8 @@ def register(subparsers) -> None:
     p.add_argument("--resume", action="store_true", help="continue from --out/last.pt")
     p.add_argument("--epochs", type=int, help="override the config's epochs")
     p.add_argument("--device", choices=("cpu", "cuda"), help="override the config's device")
+    p.add_argument("--task", choices=("functions", "objects"),
+                   help="override data.task: function regions or whole parts (the estimator's object term)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     p.set_defaults(func=_handler, outputs=[("out", "dir")], lock="out")
 
@@ -37,6 +39,8 @@ def _handler(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, epochs=args.epochs)
     if args.device is not None:
         cfg = dataclasses.replace(cfg, device=args.device)
+    if args.task is not None:
+        cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, task=args.task))
     try:
         main(cfg, args.dataset, args.out, resume=args.resume, show_progress=not args.no_progress)
     except TrainingDiverged as e:
