@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _trials(args) -> int:
-    from assembly.main import trials
+    from funcbin.assembly.main import trials
     from funcbin.errors import UserError
 
     if args.objects_model and not args.model:

@@ -10,9 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from assembly.trial import TrialConfig
-from datagen.sensor import SensorConfig
+from funcbin.assembly.trial import TrialConfig
 from funcbin.config import from_dict, load_yaml
+from funcbin.datagen.sensor import SensorConfig
 
 # the paper's comparisons: Table 1 (baseline vs ours) and Table 2 (eq. 2 ablation)
 METHOD_PRESETS: dict[str, dict] = {

@@ -22,9 +22,9 @@ RODS = ("rod_A", "rod_B", "rod_C", "rod_D")
 def jaw_sensitivity(parts_dir: str = "", cache_dir: str = ".cache/funcbin/hulls",
                     offsets_deg=(0.0, 10.0, 20.0)) -> list[dict]:
     """One trial per rod, bar position (30/50/70 % along the bar) and jaw offset."""
-    from assembly.trial import TrialConfig, TrialScene, run_trial
-    from datagen.decompose import collision_obj
-    from labels import load_part
+    from funcbin.assembly.trial import TrialConfig, TrialScene, run_trial
+    from funcbin.datagen.decompose import collision_obj
+    from funcbin.labels import load_part
 
     rows = []
     for rod in RODS:
@@ -53,10 +53,10 @@ def jaw_sensitivity(parts_dir: str = "", cache_dir: str = ".cache/funcbin/hulls"
 
 def estimate_errors(n: int = 5, config: str = "configs/trials/default.yaml") -> dict:
     """Approach and jaw errors (degrees) of oracle-mask ``fc_or`` estimates on default piles."""
-    from assembly import run as R
-    from assembly.config import load_trials_config
-    from assembly.oracle import oracle_masks
-    from estimator.estimate import estimate
+    from funcbin.assembly import run as R
+    from funcbin.assembly.config import load_trials_config
+    from funcbin.assembly.oracle import oracle_masks
+    from funcbin.estimator.estimate import estimate
 
     cfg = load_trials_config(config)
     approach, jaw = [], []

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from assembly.geometry import matrix_to_pose, pose_to_matrix
+from funcbin.assembly.geometry import matrix_to_pose, pose_to_matrix
 
 
 @dataclass

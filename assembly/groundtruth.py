@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from assembly.trial import assembly_hole
+from funcbin.assembly.trial import assembly_hole
 
 
 def ground_truth_candidate(part, poses: dict[int, np.ndarray], maps: dict,

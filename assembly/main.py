@@ -7,10 +7,10 @@ import logging
 import time
 from pathlib import Path
 
-from assembly import report
-from assembly.config import load_trials_config
-from assembly.progress import Progress
-from assembly.run import Job, Source, dataset_jobs, pile_jobs, run_all
+from funcbin.assembly import report
+from funcbin.assembly.config import load_trials_config
+from funcbin.assembly.progress import Progress
+from funcbin.assembly.run import Job, Source, dataset_jobs, pile_jobs, run_all
 from funcbin.config import to_dict
 from funcbin.errors import UserError
 from funcbin.io import atomic_write, write_json, write_text

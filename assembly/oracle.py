@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from labels import taxonomy
+from funcbin.labels import taxonomy
 
 
 def oracle_masks(maps: dict, part, min_px: int = 1) -> tuple[list[dict], list[dict]]:

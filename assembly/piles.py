@@ -10,7 +10,7 @@ import logging
 
 import numpy as np
 
-from assembly.config import CameraConfig, PileConfig
+from funcbin.assembly.config import CameraConfig, PileConfig
 
 log = logging.getLogger(__name__)
 
@@ -22,8 +22,8 @@ def settle_pile(part, collision_obj: str, cfg: PileConfig, rng: np.random.Genera
     Returns {part id k >= 1: (4, 4) T_world_part} of the parts that came to rest inside
     the bin. ``rng`` decides the count, positions and orientations.
     """
-    from datagen.physics import Sim, SimParams, mass_properties
-    from datagen.scene import bin_boxes, in_bin, pose_matrix, random_rotation
+    from funcbin.datagen.physics import Sim, SimParams, mass_properties
+    from funcbin.datagen.scene import bin_boxes, in_bin, pose_matrix, random_rotation
 
     own = sim is None
     sim = sim or Sim(SimParams())
@@ -53,7 +53,7 @@ def settle_pile(part, collision_obj: str, cfg: PileConfig, rng: np.random.Genera
 
 def camera(cfg: CameraConfig) -> tuple[np.ndarray, np.ndarray]:
     """(K (3, 3), T_world_cam (4, 4)) of a camera straight above the bin centre."""
-    from datagen.scene import look_at
+    from funcbin.datagen.scene import look_at
 
     K = np.array([[cfg.fx_px, 0.0, cfg.width / 2], [0.0, cfg.fx_px, cfg.height / 2], [0, 0, 1.0]])
     return K, look_at([0.0, 0.0, cfg.height_m], [0.0, 0.0, 0.0])
@@ -70,7 +70,7 @@ def render(renderer, poses: dict[int, np.ndarray], cfg: CameraConfig, sensor=Non
     maps = renderer.render(poses, K, T, cfg.width, cfg.height)
     maps["K"], maps["T_world_cam"] = K, T
     if sensor is not None:
-        from datagen import sensor as sensor_model
+        from funcbin.datagen import sensor as sensor_model
 
         d = sensor_model.apply(maps["depth_m"], maps["normal_cam"], sensor, rng, K)
         maps["depth_m"] = (np.rint(d * 1000.0) / 1000.0).astype(np.float32)

@@ -10,7 +10,7 @@ import io
 
 import numpy as np
 
-from assembly.trial import GRIP_PHASES, REASONS
+from funcbin.assembly.trial import GRIP_PHASES, REASONS
 
 CSV_FIELDS = ("rod", "trial", "method", "scene", "frame", "parts", "estimate_part", "success",
               "reason", "grasped_part", "target_part", "target_hole", "hole_depth_m",

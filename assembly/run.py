@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from assembly.config import METHOD_PRESETS, TrialsConfig
+from funcbin.assembly.config import METHOD_PRESETS, TrialsConfig
 from funcbin.errors import UserError
 
 log = logging.getLogger(__name__)
@@ -51,11 +51,11 @@ def _part(cfg: TrialsConfig, rod: str):
     """(Part, collision OBJ path, datagen Renderer), cached per worker process."""
     key = ("part", rod)
     if key not in _STATE:
-        from datagen.decompose import collision_obj
-        from datagen.render import Renderer
-        from datagen.scene import bin_boxes
+        from funcbin.datagen.decompose import collision_obj
+        from funcbin.datagen.render import Renderer
+        from funcbin.datagen.scene import bin_boxes
+        from funcbin.labels import load_part
         from funcbin.paths import parts_dir
-        from labels import load_part
 
         path = parts_dir(cfg.parts_dir) / f"{rod}.ply"
         if not path.is_file():
@@ -71,7 +71,7 @@ def _part(cfg: TrialsConfig, rod: str):
 
 def _client(cfg: TrialsConfig) -> int:
     if "client" not in _STATE:
-        from assembly import world
+        from funcbin.assembly import world
 
         _STATE["client"] = world.new_client(cfg.trial.timestep_s, cfg.trial.solver_iterations)
     return _STATE["client"]
@@ -80,7 +80,7 @@ def _client(cfg: TrialsConfig) -> int:
 def _predictor(path: str):
     key = ("model", path)
     if key not in _STATE:
-        import infer
+        from funcbin import infer
 
         _STATE[key] = infer.load(path)
     return _STATE[key]
@@ -89,8 +89,8 @@ def _predictor(path: str):
 def _estimator_cfg(cfg: TrialsConfig, method: str):
     """The estimator config of ``method``: the YAML, then ``estimator_overrides``, then the
     method preset (method, weights), each merging into nested keys."""
-    from estimator.config import EstimatorConfig
     from funcbin.config import from_dict, load_yaml
+    from funcbin.estimator.config import EstimatorConfig
 
     data = load_yaml(cfg.estimator) if cfg.estimator else {}
     # the bin is part of the cell: the robot knows its inner volume (not the parts' poses)
@@ -112,13 +112,13 @@ def _merge(a: dict, b: dict) -> dict:
 
 def model_masks(predictor, depth_m: np.ndarray, est_cfg) -> list[dict]:
     """Detections of a function model -> the estimator's mask dicts (no part ids)."""
-    from estimator.sources import model_masks as masks_of
+    from funcbin.estimator.sources import model_masks as masks_of
 
     return masks_of(predictor, depth_m, est_cfg.mask_threshold, est_cfg.min_score)
 
 
 def model_objects(predictor, depth_m: np.ndarray, est_cfg) -> list[dict]:
-    from estimator.sources import model_objects as objects_of
+    from funcbin.estimator.sources import model_objects as objects_of
 
     return objects_of(predictor, depth_m, est_cfg.mask_threshold, est_cfg.min_score)
 
@@ -131,13 +131,13 @@ def _camera_rng(cfg: TrialsConfig, job: Job) -> np.random.Generator:
 
 def _scene_of(cfg: TrialsConfig, job: Job, part, obj, renderer, cam_rng) -> tuple[dict, dict, dict]:
     """(poses {k: T}, bin spec, maps with depth_m/instance/region/hole/K/T_world_cam)."""
-    from assembly import piles
+    from funcbin.assembly import piles
 
     if job.dataset is None:
         rng = np.random.default_rng([cfg.seed, job.rod_index, job.trial])
         poses = piles.settle_pile(part, obj, cfg.pile, rng)
         return poses, cfg.pile.bin, piles.render(renderer, poses, cfg.camera, cfg.sensor, cam_rng)
-    from datagen.io import load_frame
+    from funcbin.datagen.io import load_frame
 
     maps = load_frame(job.dataset, job.scene, job.frame)
     fr = maps["frame"]
@@ -149,10 +149,10 @@ def _scene_of(cfg: TrialsConfig, job: Job, part, obj, renderer, cam_rng) -> tupl
 
 def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], dict]:
     """One pile, every method. Returns (CSV rows, {"<method>/<grasp|insert>": image})."""
-    from assembly import piles
-    from assembly.trial import TrialScene, run_trial
-    from datagen.scene import in_bin
-    from estimator.estimate import estimate
+    from funcbin.assembly import piles
+    from funcbin.assembly.trial import TrialScene, run_trial
+    from funcbin.datagen.scene import in_bin
+    from funcbin.estimator.estimate import estimate
 
     part, obj, renderer = _part(cfg, job.rod)
     cam_rng = _camera_rng(cfg, job)
@@ -168,7 +168,7 @@ def run_job(cfg: TrialsConfig, source: Source, job: Job) -> tuple[list[dict], di
                     job.rod, job.trial)
     for method in cfg.methods:
         if method == "gt":
-            from assembly.groundtruth import ground_truth_candidate
+            from funcbin.assembly.groundtruth import ground_truth_candidate
 
             cand = ground_truth_candidate(part, poses, maps, bin_spec)
             res = run_trial(scene, cand, cfg.trial, cid=_client(cfg), snapshots=job.snapshot)
@@ -227,9 +227,9 @@ def _looker(cfg: TrialsConfig, source: Source, part, renderer, est_cfg, cam_rng)
     bin (rendered alone at its pose in the grip, the gripper's palm and pads in front of
     it), masks come from the same source as the pile's, and the method measures its action
     points there (``estimator.estimate.action_points``)."""
-    from assembly import piles
-    from assembly.geometry import box_depth
-    from estimator.estimate import action_points
+    from funcbin.assembly import piles
+    from funcbin.assembly.geometry import box_depth
+    from funcbin.estimator.estimate import action_points
 
     def look(pid, T_world_part, boxes, a_expected):
         maps = piles.render(renderer, {int(pid): T_world_part}, cfg.camera, cfg.sensor, cam_rng)
@@ -257,7 +257,7 @@ def occlude(maps: dict, front_m: np.ndarray) -> dict:
 
 def _masks_of(cfg: TrialsConfig, source: Source, maps: dict, part):
     """(function masks, object masks or None) of a rendered pile, as ``run_job`` makes them."""
-    from assembly.oracle import oracle_masks
+    from funcbin.assembly.oracle import oracle_masks
 
     if source.masks == "oracle":
         return oracle_masks(maps, part)
@@ -290,7 +290,7 @@ def _row(job: Job, method: str, poses: dict, cand: dict | None, res, why: str) -
 def dataset_jobs(cfg: TrialsConfig, dataset: str | Path) -> list[Job]:
     """Jobs over a dataset's frames: for each rod, its (scene, frame 0) in an order the seed
     shuffles, the first ``trials_per_rod`` of them."""
-    from datagen.io import load_manifest
+    from funcbin.datagen.io import load_manifest
 
     root = Path(dataset)
     load_manifest(root)

@@ -37,8 +37,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from assembly import world
-from assembly.geometry import (
+from funcbin.assembly import world
+from funcbin.assembly.geometry import (
     angle_between,
     downward_frame,
     gripper_frame,
@@ -46,7 +46,7 @@ from assembly.geometry import (
     transform_points,
     unit,
 )
-from assembly.gripper import Gripper, GripperConfig
+from funcbin.assembly.gripper import Gripper, GripperConfig
 
 log = logging.getLogger(__name__)
 
@@ -299,7 +299,7 @@ class _Trial:
         self.shaft_d = float(part.meta["shaft_diameter_m"])
         self.shaft_xy = shaft_position(cfg, scene.bin)
         self.shaft = world.add_shaft(cid, self.shaft_xy, self.shaft_d, cfg.shaft_height_m)
-        from datagen.physics import mass_properties
+        from funcbin.datagen.physics import mass_properties
 
         mass = mass_properties(part, cfg.part_density_kg_m3)["mass_kg"]
         self.part_mass_kg = float(mass)

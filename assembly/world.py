@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from assembly.geometry import pose_to_matrix
+from funcbin.assembly.geometry import pose_to_matrix
 
 
 def new_client(timestep_s: float, solver_iterations: int) -> int:
@@ -53,7 +53,7 @@ def add_bin(cid: int, bin_spec: dict, friction: float) -> list[int]:
     """Static wall boxes of ``bin_spec`` ({"inner_size_m", "wall_height_m", "wall_thickness_m"}),
     the same boxes datagen settles its piles in (``datagen.scene.bin_boxes``; the floor box is
     left out, the world floor is under everything)."""
-    from datagen.scene import bin_boxes
+    from funcbin.datagen.scene import bin_boxes
 
     boxes = bin_boxes(bin_spec["inner_size_m"], bin_spec["wall_height_m"],
                       bin_spec.get("wall_thickness_m", 0.05))
@@ -84,7 +84,7 @@ def add_part(cid: int, obj_path: str, mass_kg: float, T_world_part, friction: fl
     ``getBasePositionAndOrientation``, and parts are centred on their centre of mass, so the
     body frame stays the part frame and ``body_pose`` is ``T_world_part``.
     """
-    from datagen.physics import SimParams, load_part_body
+    from funcbin.datagen.physics import SimParams, load_part_body
 
     params = SimParams(lateral_friction=friction)
     return load_part_body(cid, obj_path, mass_kg, np.asarray(T_world_part, dtype=np.float64),

@@ -32,7 +32,7 @@ def rss_mb() -> float:
 
 
 def ours(cfg, n_scenes: int, out: Path) -> dict:
-    from datagen.pipeline import Generator, write_scene
+    from funcbin.datagen.pipeline import Generator, write_scene
 
     gen = Generator(cfg)
     times = {"physics": 0.0, "render": 0.0, "write": 0.0}
@@ -56,9 +56,9 @@ def naive(cfg, n_scenes: int, out: Path) -> dict:
     import cv2
     import pybullet as pb
 
-    from datagen import physics
-    from datagen.config import load_checked_part
-    from datagen.pipeline import Generator
+    from funcbin.datagen import physics
+    from funcbin.datagen.config import load_checked_part
+    from funcbin.datagen.pipeline import Generator
     from funcbin.depth import m_to_mm
 
     gen = Generator(cfg)  # for the part assets, the bin and the drop sampler
@@ -133,14 +133,14 @@ def naive(cfg, n_scenes: int, out: Path) -> dict:
 
 
 def decompose_quat(R):
-    from datagen.scene import matrix_to_quat
+    from funcbin.datagen.scene import matrix_to_quat
 
     return matrix_to_quat(R)
 
 
 def memory(cfg, n_scenes: int) -> list[float]:
     """Physics only (drop, settle, reset) for many piles: RSS every 10 % of the run."""
-    from datagen.pipeline import Generator
+    from funcbin.datagen.pipeline import Generator
 
     gen = Generator(cfg)
     out = []
@@ -165,7 +165,7 @@ def main() -> None:
                     help="also drop this many piles (physics only) and print the RSS along the way")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    from datagen.config import load_config
+    from funcbin.datagen.config import load_config
 
     cache = Path(".cache/funcbin/collision")
     cfg = load_config(args.config, {"parts_per_scene": [args.parts, args.parts], "views_per_pile": args.views,

@@ -31,7 +31,7 @@ def scene(n_parts: int, seed: int = 0, layout: str = "pile"):
     """Depth, K, function masks and object masks of ``n_parts`` flat rods: ``pile``
     (four layers, random positions and yaws: many rings hidden) or ``grid`` (side by
     side, every part fully seen: one candidate and one Graspability run per part)."""
-    from estimator import synthetic as S
+    from funcbin.estimator import synthetic as S
 
     rng = np.random.default_rng([seed, n_parts])
     K = S.camera_K()
@@ -51,8 +51,8 @@ def scene(n_parts: int, seed: int = 0, layout: str = "pile"):
 
 
 def speed(n_parts: int, repeat: int, layout: str) -> None:
-    from estimator.config import EstimatorConfig
-    from estimator.estimate import estimate
+    from funcbin.estimator.config import EstimatorConfig
+    from funcbin.estimator.estimate import estimate
 
     depth, K, masks, objects = scene(n_parts, layout=layout)
     for method in ("function", "baseline"):
@@ -73,18 +73,18 @@ def speed(n_parts: int, repeat: int, layout: str) -> None:
 
 
 def piles(n: int, rods: list[str], sensor: bool, seed: int, config: str | None) -> None:
-    from assembly import piles as ap
-    from assembly.config import CameraConfig, PileConfig
-    from assembly.oracle import oracle_masks
-    from datagen.decompose import collision_obj
-    from datagen.render import Renderer
-    from datagen.scene import bin_boxes
-    from datagen.sensor import SensorConfig, apply
-    from estimator import evaluate as ev
-    from estimator.config import load_config
-    from estimator.estimate import estimate
+    from funcbin.assembly import piles as ap
+    from funcbin.assembly.config import CameraConfig, PileConfig
+    from funcbin.assembly.oracle import oracle_masks
+    from funcbin.datagen.decompose import collision_obj
+    from funcbin.datagen.render import Renderer
+    from funcbin.datagen.scene import bin_boxes
+    from funcbin.datagen.sensor import SensorConfig, apply
     from funcbin.errors import UserError
-    from labels import load_part, taxonomy
+    from funcbin.estimator import evaluate as ev
+    from funcbin.estimator.config import load_config
+    from funcbin.estimator.estimate import estimate
+    from funcbin.labels import load_part, taxonomy
 
     cfgs = {m: load_config(config, method=m) for m in ("function", "baseline")}
 

@@ -40,20 +40,20 @@ def main() -> None:
     import numpy as np
     import torch
 
+    from funcbin.infer.build import eager_from_checkpoint, meta_of
+    from funcbin.infer.data import synthetic_depths
+    from funcbin.infer.export import _script
+    from funcbin.infer.files import quiet_torchscript, read_checkpoint
     from funcbin.io import dumps_json
-    from infer.build import eager_from_checkpoint, meta_of
-    from infer.data import synthetic_depths
-    from infer.export import _script
-    from infer.files import quiet_torchscript, read_checkpoint
 
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.checkpoint:
         eager, meta = eager_from_checkpoint(read_checkpoint(args.checkpoint), args.checkpoint)
     else:
-        from infer.module import DepthMaskRCNN
-        from labels import taxonomy
-        from train.model import ModelConfig, build_model
+        from funcbin.infer.module import DepthMaskRCNN
+        from funcbin.labels import taxonomy
+        from funcbin.train.model import ModelConfig, build_model
 
         torch.manual_seed(0)
         cfg = ModelConfig(arch=args.arch, min_size=args.min_size, max_size=args.max_size)

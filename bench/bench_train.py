@@ -24,8 +24,8 @@ def measure(cfg, dataset: Path, steps: int, device: str) -> dict:
     import torch
     from torch.utils.data import DataLoader
 
-    from train.data import DepthCocoDataset, collate, open_split
-    from train.model import build_model
+    from funcbin.train.data import DepthCocoDataset, collate, open_split
+    from funcbin.train.model import build_model
 
     split = open_split(dataset, cfg.data.task, cfg.data.train_split)
     ds = DepthCocoDataset(split, cfg.data.channels, cfg.data.aug, seed=cfg.seed,
@@ -72,8 +72,8 @@ def measure(cfg, dataset: Path, steps: int, device: str) -> dict:
 def main() -> int:
     import torch
 
-    from train.synthetic import write_dataset
-    from train.train import load_config
+    from funcbin.train.synthetic import write_dataset
+    from funcbin.train.train import load_config
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="configs/train/cpu_small.yaml")

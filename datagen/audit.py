@@ -25,12 +25,12 @@ def audit(dataset_dir: str | Path, progress: bool = True) -> dict:
     """The audit report (plain values); ``ok`` is True when every check passes."""
     from tqdm import tqdm
 
-    from datagen import decompose, physics
-    from datagen.config import DatasetConfig, load_checked_part
-    from datagen.io import load_scene
-    from datagen.pipeline import scene_folders
-    from datagen.scene import bin_boxes
     from funcbin.config import from_dict
+    from funcbin.datagen import decompose, physics
+    from funcbin.datagen.config import DatasetConfig, load_checked_part
+    from funcbin.datagen.io import load_scene
+    from funcbin.datagen.pipeline import scene_folders
+    from funcbin.datagen.scene import bin_boxes
 
     root = Path(dataset_dir)
     cfg_path = root / "config.json"
@@ -118,8 +118,8 @@ def audit(dataset_dir: str | Path, progress: bool = True) -> dict:
 def _integrity(root: Path, cfg) -> tuple[dict[int, str], list[int]]:
     """Damaged scene folders (id -> why) and the scenes the dataset should hold but does not:
     those ``dataset.json`` lists in its splits (else the config's ``scenes``)."""
-    from datagen.integrity import damage
-    from datagen.pipeline import scene_folders
+    from funcbin.datagen.integrity import damage
+    from funcbin.datagen.pipeline import scene_folders
 
     folders = scene_folders(root)
     damaged = {i: why for i, p in folders.items() if (why := damage(p)) is not None}

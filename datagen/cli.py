@@ -53,8 +53,8 @@ def _generate(args) -> int:
         raise UserError("dataset: --out is required (the folder to write the dataset to)")
     if args.workers < 1:
         raise UserError(f"--workers {args.workers}: must be >= 1")
-    from datagen.config import load_config
-    from datagen.pipeline import generate, parse_shard
+    from funcbin.datagen.config import load_config
+    from funcbin.datagen.pipeline import generate, parse_shard
 
     overrides = {}
     if args.scenes is not None:
@@ -84,7 +84,7 @@ def _generate(args) -> int:
 
 
 def _merge(args) -> int:
-    from datagen.pipeline import merge
+    from funcbin.datagen.pipeline import merge
 
     path = merge(args.merge_out, args.shards)
     print(path)
@@ -94,7 +94,7 @@ def _merge(args) -> int:
 def _preview(args) -> int:
     from pathlib import Path
 
-    from datagen.preview import write_previews
+    from funcbin.datagen.preview import write_previews
 
     out = args.preview_out or str(Path(args.dataset) / "preview")
     for p in write_previews(args.dataset, out, args.n):
@@ -103,7 +103,7 @@ def _preview(args) -> int:
 
 
 def _audit(args) -> int:
-    from datagen.audit import audit, format_report
+    from funcbin.datagen.audit import audit, format_report
     from funcbin.io import write_json
 
     report = audit(args.dataset, progress=not args.no_progress)

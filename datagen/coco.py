@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from funcbin import __version__
-from labels import taxonomy
+from funcbin.labels import taxonomy
 
 
 def _encode(strip: np.ndarray, u0: int, width: int, compressed: bool) -> tuple[dict, int, list[float]]:

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.physics import SettleParams, SimParams
-from datagen.sensor import SensorConfig
+from funcbin.datagen.physics import SettleParams, SimParams
+from funcbin.datagen.sensor import SensorConfig
 from funcbin.errors import UserError
 
 BUILTIN_PARTS = ("rod_A", "rod_B", "rod_C", "rod_D")
@@ -201,7 +201,7 @@ class DatasetConfig:
 def resolve_part_path(name: str, source: str | Path | None = None) -> Path:
     """A part entry -> file: a built-in name (rod_A), a path as given, or relative to
     the config file's folder."""
-    import labels
+    from funcbin import labels
 
     builtin = Path(labels.__file__).parent / "parts" / f"{name}.ply"
     if "/" not in name and not name.endswith((".ply", ".obj", ".glb", ".stl", ".off")) and builtin.is_file():
@@ -220,7 +220,7 @@ def resolve_part_path(name: str, source: str | Path | None = None) -> Path:
 def part_file_label(path: Path) -> str:
     """How scene.json names a part file: relative to the repository for built-ins
     (``labels/parts/rod_A.ply``), else the path as resolved."""
-    import labels
+    from funcbin import labels
 
     root = Path(labels.__file__).resolve().parent.parent
     try:
@@ -248,7 +248,7 @@ def load_config(path: str | Path | None, overrides: dict | None = None) -> Datas
 def validate(cfg: DatasetConfig, source: str = "config") -> None:
     """Checks that need geometry: parts exist and pass labels.check_part; the camera sees
     the bin's inner floor; the depth range covers the floor."""
-    from datagen import scene
+    from funcbin.datagen import scene
 
     for name in cfg.parts:
         load_checked_part(name, source)
@@ -277,7 +277,7 @@ _PART_CACHE: dict[str, object] = {}
 
 def load_checked_part(name: str, source: str = "config"):
     """labels.load_part of a config entry, refusing a part with check_part errors."""
-    import labels
+    from funcbin import labels
 
     path = resolve_part_path(name, source)
     key = str(path.resolve())
@@ -296,7 +296,7 @@ def load_checked_part(name: str, source: str = "config"):
 
 def camera_pose_extremes(cfg: DatasetConfig) -> list[np.ndarray]:
     """The nominal camera pose and the 16 poses at the corners of its jitter."""
-    from datagen.scene import look_at
+    from funcbin.datagen.scene import look_at
 
     c = cfg.camera
     t = np.asarray(c.target_m, dtype=np.float64)
@@ -312,7 +312,7 @@ def camera_pose_extremes(cfg: DatasetConfig) -> list[np.ndarray]:
 
 def nominal_camera_pose(cfg: DatasetConfig) -> np.ndarray:
     """T_world_cam of the un-jittered camera: above the target, looking straight down."""
-    from datagen.scene import look_at
+    from funcbin.datagen.scene import look_at
 
     t = np.asarray(cfg.camera.target_m, dtype=np.float64)
     return look_at(t + (0.0, 0.0, cfg.camera.height_m), t)

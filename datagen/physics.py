@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.scene import matrix_to_quat, quat_to_matrix
+from funcbin.datagen.scene import matrix_to_quat, quat_to_matrix
 
 log = logging.getLogger(__name__)
 

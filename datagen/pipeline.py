@@ -28,16 +28,16 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.config import (
+from funcbin import __version__
+from funcbin.config import to_dict
+from funcbin.datagen.config import (
     MAX_FRAMES_PER_SCENE,
     DatasetConfig,
     load_checked_part,
     part_file_label,
     resolve_part_path,
 )
-from datagen.integrity import CHECKSUMS, checksum_text, damage
-from funcbin import __version__
-from funcbin.config import to_dict
+from funcbin.datagen.integrity import CHECKSUMS, checksum_text, damage
 from funcbin.errors import UserError
 from funcbin.io import dumps_json, write_json, write_text
 
@@ -99,7 +99,7 @@ class Generator:
     """Builds scenes of one config; holds the simulator, the parts and their renderers."""
 
     def __init__(self, cfg: DatasetConfig, source: str = "config"):
-        from datagen import decompose, physics, scene
+        from funcbin.datagen import decompose, physics, scene
 
         self.cfg = cfg
         self.source = source
@@ -125,7 +125,7 @@ class Generator:
 
     def renderer(self, a: PartAssets):
         if a.renderer is None:
-            from datagen.render import Renderer
+            from funcbin.datagen.render import Renderer
 
             a.renderer = Renderer(a.part, self.boxes)
         return a.renderer
@@ -134,7 +134,7 @@ class Generator:
     def _orientation(self, rng: np.random.Generator) -> np.ndarray:
         from scipy.spatial.transform import Rotation
 
-        from datagen.scene import random_rotation
+        from funcbin.datagen.scene import random_rotation
 
         d = self.cfg.drop
         if d.orientation == "uniform":
@@ -149,7 +149,7 @@ class Generator:
 
     def drop(self, a: PartAssets, n: int, rng: np.random.Generator) -> tuple[list[int], int, str | None]:
         """Drop ``n`` parts; returns (body ids in part-id order, steps, fault or None)."""
-        from datagen import physics
+        from funcbin.datagen import physics
 
         cfg, sim = self.cfg, self.sim
         sim.reset()
@@ -181,7 +181,7 @@ class Generator:
         return bodies, steps, None
 
     def faults(self, a: PartAssets, bodies) -> tuple[str | None, dict]:
-        from datagen import physics
+        from funcbin.datagen import physics
 
         c = self.cfg
         return physics.pile_faults(self.sim, bodies, a.hull_vertices, c.bin.inner_size_m, c.bin.wall_height_m,
@@ -189,7 +189,7 @@ class Generator:
                                    penetration_tol_m=c.physics.penetration_tol_m)
 
     def camera_pose(self, rng: np.random.Generator) -> np.ndarray:
-        from datagen.scene import look_at
+        from funcbin.datagen.scene import look_at
 
         c = self.cfg.camera
         target = np.asarray(c.target_m, dtype=np.float64).copy()
@@ -203,9 +203,9 @@ class Generator:
         """Generate scene ``i``: (scene.json dict, COCO records, {file name: bytes}, result)."""
         import cv2
 
-        from datagen import coco, physics, sensor
+        from funcbin.datagen import coco, physics, sensor
         from funcbin.depth import m_to_mm
-        from labels import taxonomy
+        from funcbin.labels import taxonomy
 
         cfg = self.cfg
         name = cfg.parts[i % len(cfg.parts)]
@@ -523,7 +523,7 @@ def generate(cfg: DatasetConfig, out_dir: str | Path, workers: int = 1, shard: t
 
 def prepare_collision_objs(cfg: DatasetConfig, source: str) -> None:
     """Compute (cache) every part's collision OBJ in this process."""
-    from datagen import decompose
+    from funcbin.datagen import decompose
 
     for name in dict.fromkeys(cfg.parts):
         decompose.collision_obj(load_checked_part(name, source), cfg.physics.cache_dir,
@@ -553,8 +553,8 @@ def split_of(cfg: DatasetConfig) -> dict[str, list[int]]:
 
 def finalize(out_dir: str | Path, cfg: DatasetConfig) -> Path:
     """Assemble the COCO files per split and dataset.json from the scene folders."""
-    from datagen import coco
-    from labels import taxonomy
+    from funcbin.datagen import coco
+    from funcbin.labels import taxonomy
 
     out_dir = Path(out_dir)
     families = sorted({load_checked_part(p).family for p in cfg.parts})
@@ -585,7 +585,7 @@ def finalize(out_dir: str | Path, cfg: DatasetConfig) -> Path:
                    compact_json(coco.build(images, objs, object_categories)))
     counts["redraws"] = dict(sorted(counts["redraws"].items()))
     counts["pick_stops"] = dict(sorted(counts["pick_stops"].items()))
-    from datagen.scene import bin_boxes
+    from funcbin.datagen.scene import bin_boxes
 
     boxes = bin_boxes(cfg.bin.inner_size_m, cfg.bin.wall_height_m, cfg.bin.wall_thickness_m,
                       cfg.bin.floor_thickness_m)

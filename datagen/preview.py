@@ -19,7 +19,7 @@ log = logging.getLogger(__name__)
 
 def _palette(manifest: dict) -> dict[int, tuple[int, int, int]]:
     """Function category id -> RGB from the manifest's categories (taxonomy colours)."""
-    from labels import taxonomy
+    from funcbin.labels import taxonomy
 
     out = {}
     for c in manifest.get("categories", []):
@@ -36,7 +36,7 @@ def overlay(maps: dict, palette: dict[int, tuple[int, int, int]], p_min_m: float
     import cv2
 
     from funcbin.depth import encode_u8
-    from labels import taxonomy
+    from funcbin.labels import taxonomy
 
     grey = encode_u8(maps["depth_m"], p_min_m, p_max_m)
     img = np.repeat(grey[..., None], 3, axis=2).astype(np.float32)
@@ -63,7 +63,7 @@ def write_previews(dataset_dir, out_dir, n: int) -> list[Path]:
     """
     import cv2
 
-    from datagen.io import frames, load_frame, load_manifest
+    from funcbin.datagen.io import frames, load_frame, load_manifest
     from funcbin.io import write_bytes
 
     dataset_dir, out_dir = Path(dataset_dir), Path(out_dir)

@@ -24,7 +24,7 @@ import logging
 
 import numpy as np
 
-from labels import taxonomy
+from funcbin.labels import taxonomy
 
 log = logging.getLogger(__name__)
 

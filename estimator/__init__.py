@@ -5,6 +5,6 @@ the estimate JSON of CONTRACTS.md; ``estimator.config.load_config(path)`` reads 
 YAML. Importing this package loads numpy only (OpenCV and scipy load on first use).
 """
 
-from estimator.estimate import estimate  # noqa: F401  (the contract's entry point)
+from funcbin.estimator.estimate import estimate  # noqa: F401  (the contract's entry point)
 
 __all__ = ["estimate"]

@@ -16,10 +16,11 @@ import logging
 
 import numpy as np
 
-from estimator import geometry
-from estimator.config import EstimatorConfig
-from estimator.graspability import GraspPeak, graspability
-from estimator.regions import (
+from funcbin.errors import UserError
+from funcbin.estimator import geometry
+from funcbin.estimator.config import EstimatorConfig
+from funcbin.estimator.graspability import GraspPeak, graspability
+from funcbin.estimator.regions import (
     Region,
     bbox_of,
     crop_cloud,
@@ -27,7 +28,6 @@ from estimator.regions import (
     inner_components,
     surface_region,
 )
-from funcbin.errors import UserError
 
 log = logging.getLogger(__name__)
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from funcbin.depth import project
-from labels import taxonomy
+from funcbin.labels import taxonomy
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +38,7 @@ def _part_info(scene_json: dict, dataset: Path) -> tuple[str | None, dict[str, f
     for p in (Path(name), dataset / name, here / name):
         if name and p.is_file():
             try:
-                from labels import load_part
+                from funcbin.labels import load_part
 
                 part = load_part(p)
             except (UserError, OSError) as e:

@@ -37,8 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimator.config import Graspability as GraspabilityConfig
-from estimator.config import Gripper
+from funcbin.estimator.config import Graspability as GraspabilityConfig
+from funcbin.estimator.config import Gripper
 
 FREE_DEPTH_M = 1.0e3  # stands for "no surface" (no measurement, outside the image)
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from estimator import geometry
+from funcbin.estimator import geometry
 
 
 @dataclass

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from estimator import sources
-from estimator.config import EstimatorConfig
 from funcbin.config import to_dict
 from funcbin.errors import UserError
+from funcbin.estimator import sources
+from funcbin.estimator.config import EstimatorConfig
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +40,7 @@ class MaskSource:
         """(function masks, object masks or None) of one loaded frame."""
         if self._oracle is not None:
             return self._oracle(scene, index)
-        import infer
+        from funcbin import infer
 
         if self._pred is None:
             self._pred = infer.load(self.model)
@@ -63,8 +63,8 @@ def frame_name(scene: int, frame: int) -> str:
 def estimate_frame(source: MaskSource, scene: int, frame: int, cfgs: list[EstimatorConfig]):
     """Load one frame and estimate it with each config. Returns (frame dict, [estimate
     or UserError message])."""
-    from datagen.io import load_frame
-    from estimator.estimate import estimate
+    from funcbin.datagen.io import load_frame
+    from funcbin.estimator.estimate import estimate
 
     fr = load_frame(source.dataset, scene, frame)
     masks, objects = source.masks(fr, scene, frame, cfgs[0])
@@ -82,13 +82,14 @@ def estimate_frame(source: MaskSource, scene: int, frame: int, cfgs: list[Estima
     return fr, out
 
 
-def write_frame(out_dir: Path, fr: dict, est: dict) -> list[Path]:
+def write_frame(out_dir: Path, fr: dict, est: dict, name: str | None = None) -> list[Path]:
+    """``<name>.estimate.json`` and ``.png`` (name: the frame's, by default)."""
     import cv2
 
-    from estimator.draw import draw_estimate
+    from funcbin.estimator.draw import draw_estimate
     from funcbin.io import atomic_write, write_json
 
-    name = frame_name(est["scene"], est["frame"])
+    name = name or frame_name(est["scene"], est["frame"])
     pj = write_json(out_dir / f"{name}.estimate.json", est)
     img = draw_estimate(fr["depth_m"], np.asarray(fr["K"]), est)
 
@@ -133,7 +134,7 @@ def evaluate(source: MaskSource, frames: list[tuple[int, int]], cfg: EstimatorCo
 
     from tqdm import tqdm
 
-    from estimator import evaluate as ev
+    from funcbin.estimator import evaluate as ev
 
     cfgs = [replace(cfg, method="function"), replace(cfg, method="baseline")]
     rows: dict[str, list] = {c.method: [] for c in cfgs}

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from funcbin.errors import UserError
-from labels import taxonomy
+from funcbin.labels import taxonomy
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +38,7 @@ def _read_json(path: Path, what: str) -> dict:
 
 
 def manifest(dataset: str | Path) -> dict:
-    from datagen.io import load_manifest
+    from funcbin.datagen.io import load_manifest
 
     return load_manifest(dataset)
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from labels.taxonomy import categories
+from funcbin.labels.taxonomy import categories
 
 
 @dataclass

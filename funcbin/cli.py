@@ -16,7 +16,7 @@ from funcbin import __version__
 from funcbin.errors import UserError
 
 # stage modules that add subcommands, in the order --help lists them
-STAGES = ("labels.cli", "datagen.cli", "train.cli", "infer.cli", "estimator.cli", "assembly.cli")
+STAGES = tuple(f"funcbin.{s}.cli" for s in ("labels", "datagen", "train", "infer", "estimator", "assembly"))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,13 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in STAGES:
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name != name:
-                raise
-            continue
-        mod.register(sub)
+        # a stage that does not import is a broken install: fail loudly, never drop its commands
+        importlib.import_module(name).register(sub)
     return parser
 
 

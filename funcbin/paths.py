@@ -5,7 +5,14 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-BUILTIN_PARTS = Path(__file__).resolve().parent.parent / "labels" / "parts"
+
+def _builtin_parts() -> Path:
+    from funcbin import labels  # light: its heavy names load on first use
+
+    return Path(labels.__file__).resolve().parent / "parts"
+
+
+BUILTIN_PARTS = _builtin_parts()
 
 
 def parts_dir(value: str | os.PathLike | None) -> Path:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 def load(path, device: str = "cpu", batch_size: int = 4, jit_optimize: bool | None = None):
     """See :func:`infer.predictor.load`."""
-    from infer.predictor import load as _load
+    from funcbin.infer.predictor import load as _load
 
     return _load(path, device=device, batch_size=batch_size, jit_optimize=jit_optimize)
 

@@ -9,12 +9,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from funcbin.errors import UserError
-from infer.files import FORMAT
+from funcbin.infer.files import FORMAT
 
 
 def meta_of(ckpt: dict, path: str | Path) -> dict:
     """The self-description a bundle carries: family, categories (labels/), input, sizes."""
-    from labels import taxonomy
+    from funcbin.labels import taxonomy
 
     family = str(ckpt["family"])
     task = ckpt.get("task", "functions")
@@ -61,9 +61,9 @@ def meta_of(ckpt: dict, path: str | Path) -> dict:
 def eager_from_checkpoint(ckpt: dict, path: str | Path):
     """(DepthMaskRCNN in eval mode on CPU, meta dict) from a checkpoint read by ``read_checkpoint``."""
     from funcbin.config import from_dict
+    from funcbin.infer.module import DepthMaskRCNN
     from funcbin.io import dumps_json
-    from infer.module import DepthMaskRCNN
-    from train.model import ModelConfig, build_model
+    from funcbin.train.model import ModelConfig, build_model
 
     meta = meta_of(ckpt, path)
     cfg = from_dict(ModelConfig, dict(ckpt["model_config"]), source=f"{path}: model_config")

@@ -53,7 +53,7 @@ def _fraction(args, name: str) -> None:
 
 
 def _export(args) -> int:
-    from infer.export import Tolerance, export
+    from funcbin.infer.export import Tolerance, export
 
     _positive(args, "samples")
     info = export(args.checkpoint, args.out, dataset=args.dataset, samples=args.samples,
@@ -66,8 +66,8 @@ def _export(args) -> int:
 
 
 def _predict(args) -> int:
-    import infer
-    from infer.predict import predict_files
+    from funcbin import infer
+    from funcbin.infer.predict import predict_files
 
     _positive(args, "batch_size")
     _fraction(args, "score_threshold")
@@ -78,10 +78,10 @@ def _predict(args) -> int:
 
 
 def _evaluate(args) -> int:
-    import infer
+    from funcbin import infer
+    from funcbin.infer.predict import evaluate_split
+    from funcbin.infer.results import table
     from funcbin.io import write_json
-    from infer.predict import evaluate_split
-    from infer.results import table
 
     _positive(args, "batch_size")
     _positive(args, "limit")

@@ -105,7 +105,7 @@ def dataset_images(root: str | Path) -> dict[str, dict]:
 
 def sample_depths(dataset: str | Path, n: int) -> list[np.ndarray]:
     """Up to ``n`` depth images of a dataset, test split first, then val, then train."""
-    from datagen.io import load_manifest
+    from funcbin.datagen.io import load_manifest
 
     root = Path(dataset)
     load_manifest(root)

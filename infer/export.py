@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from funcbin.errors import UserError
-from infer.files import quiet_torchscript, read_checkpoint, sha256
+from funcbin.infer.files import quiet_torchscript, read_checkpoint, sha256
 
 log = logging.getLogger(__name__)
 
@@ -143,9 +143,9 @@ def export(
     import torch
     import torchvision
 
+    from funcbin.infer.build import eager_from_checkpoint
+    from funcbin.infer.data import sample_depths, synthetic_depths
     from funcbin.io import dumps_json, write_bytes, write_text
-    from infer.build import eager_from_checkpoint
-    from infer.data import sample_depths, synthetic_depths
 
     checkpoint, out = Path(checkpoint), Path(out)
     tol = tol or Tolerance()

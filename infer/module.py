@@ -16,11 +16,11 @@ from typing import Dict, List  # noqa: UP035 -- TorchScript reads these annotati
 
 import torch
 
-from infer.files import FORMAT  # stamped into the TorchScript module and model.json
+from funcbin.infer.files import FORMAT  # stamped into the TorchScript module and model.json
 
 # the training stage's encoder is the one truth about the input encoding; scripting
 # the wrapper compiles it into model.pt, so loading the file needs no training code
-from train.encoding import CHANNELS, encode
+from funcbin.train.encoding import CHANNELS, encode
 
 
 class DepthMaskRCNN(torch.nn.Module):

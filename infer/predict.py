@@ -15,7 +15,7 @@ log = logging.getLogger(__name__)
 def image_records(paths: list[Path]) -> list[dict]:
     """COCO image records for the inputs: the dataset's own ids when every input is an
     image of one funcbin dataset listed in its annotations, else ids 1..n in order."""
-    from infer.data import dataset_images, find_dataset_root
+    from funcbin.infer.data import dataset_images, find_dataset_root
 
     roots = {find_dataset_root(p) for p in paths}
     if len(roots) == 1 and None not in roots:
@@ -50,9 +50,9 @@ def predict_files(predictor, inputs: list[str | Path], out: str | Path, score_th
     OUT/images.json (COCO images with overlay names) and OUT/overlays/*.png."""
     import cv2
 
+    from funcbin.infer.data import read_depth
+    from funcbin.infer.results import overlay, to_coco
     from funcbin.io import atomic_write, write_json
-    from infer.data import read_depth
-    from infer.results import overlay, to_coco
 
     paths = [Path(p) for p in inputs]
     if not paths:
@@ -89,8 +89,8 @@ def evaluate_split(predictor, dataset: str | Path, split: str = "test", score_th
                    limit: int | None = None) -> dict:
     """COCOeval segm + bbox AP of ``predictor`` on a dataset split: functions_{split}.json,
     or objects_{split}.json for a whole-part model (model.json task "objects")."""
-    from infer.data import check_size, load_coco, read_depth, split_file
-    from infer.results import check_categories, coco_eval, to_coco
+    from funcbin.infer.data import check_size, load_coco, read_depth, split_file
+    from funcbin.infer.results import check_categories, coco_eval, to_coco
 
     gt_path = split_file(dataset, split, predictor.meta.get("task", "functions"))
     gt = load_coco(gt_path)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from funcbin.errors import UserError
-from infer.files import kind_of, load_torchscript, quiet_torchscript, read_checkpoint
+from funcbin.infer.files import kind_of, load_torchscript, quiet_torchscript, read_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -121,7 +121,7 @@ def load(path: str | Path, device: str = "cpu", batch_size: int = 4, jit_optimiz
     if kind == "torchscript":
         module, meta = load_torchscript(path, device)
     else:
-        from infer.build import eager_from_checkpoint
+        from funcbin.infer.build import eager_from_checkpoint
 
         module, meta = eager_from_checkpoint(read_checkpoint(path), path)
         module = module.to(device)

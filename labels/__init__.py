@@ -11,13 +11,13 @@ The names below load on first use, so ``from labels import taxonomy`` (and with 
 from importlib import import_module
 
 _LAZY = {
-    "Finding": "labels.consistency",
-    "check_part": "labels.consistency",
-    "Hole": "labels.part",
-    "Part": "labels.part",
-    "Region": "labels.part",
-    "load_part": "labels.partio",
-    "save_part": "labels.partio",
+    "Finding": "funcbin.labels.consistency",
+    "check_part": "funcbin.labels.consistency",
+    "Hole": "funcbin.labels.part",
+    "Part": "funcbin.labels.part",
+    "Region": "funcbin.labels.part",
+    "load_part": "funcbin.labels.partio",
+    "save_part": "funcbin.labels.partio",
 }
 
 __all__ = sorted(_LAZY)

@@ -46,7 +46,7 @@ def _load_options(p: argparse.ArgumentParser) -> None:
 
 
 def _make(args) -> int:
-    from labels.make import make_parts
+    from funcbin.labels.make import make_parts
 
     for path in make_parts(args.out):
         print(path)
@@ -55,8 +55,8 @@ def _make(args) -> int:
 
 def _check(args) -> int:
     from funcbin.errors import UserError
-    from labels.consistency import check_part
-    from labels.partio import load_part
+    from funcbin.labels.consistency import check_part
+    from funcbin.labels.partio import load_part
 
     _quiet_trimesh()
     status = 0
@@ -90,8 +90,8 @@ def _show(args) -> int:
     from pathlib import Path
 
     from funcbin.errors import UserError
-    from labels.partio import load_part
-    from labels.show import render_part_png
+    from funcbin.labels.partio import load_part
+    from funcbin.labels.show import render_part_png
 
     if not 16 <= args.size <= 4096:
         raise UserError(f"--size {args.size}: give the pixels per view, 16 to 4096 (default 400)")

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from labels import taxonomy
+from funcbin.labels import taxonomy
 
 
 @dataclass(frozen=True)
@@ -155,7 +155,7 @@ def region_direction(part, region) -> np.ndarray | None:
     """A region's direction (3,), unit: a hole's axis; else the normal of the region's
     dominant plane when most of its area is flat; else the axis its normals turn
     around (a cylinder's axis). None for a region without faces."""
-    from labels.geometry import canonical_axis, face_normals_areas
+    from funcbin.labels.geometry import canonical_axis, face_normals_areas
 
     if region.hole is not None:
         return canonical_axis(region.hole.axis)
@@ -165,7 +165,7 @@ def region_direction(part, region) -> np.ndarray | None:
     n, a = face_normals_areas(part.mesh.vertices, faces)
     if a.sum() <= 0:
         return None
-    from labels.geometry import dominant_plane_normal
+    from funcbin.labels.geometry import dominant_plane_normal
 
     d = dominant_plane_normal(n, a)
     if a[np.abs(n @ d) > 0.996].sum() >= 0.4 * a.sum():
@@ -290,7 +290,7 @@ def _ray_hits(part, origin: np.ndarray, direction: np.ndarray) -> bool:
 
 
 def _adjacency_findings(part, rules: FamilyRules) -> list[Finding]:
-    from labels.geometry import weld
+    from funcbin.labels.geometry import weld
 
     if not rules.adjacent:
         return []

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from labels import taxonomy
-from labels.part import Hole, Part, Region
+from funcbin.labels import taxonomy
+from funcbin.labels.part import Hole, Part, Region
 
 log = logging.getLogger(__name__)
 
@@ -221,7 +221,7 @@ def make_bolt(spec: BoltSpec = BOLT) -> Part:
     """A bolt along x, head (grasping) at -x, ridged shank (action) towards +x."""
     import trimesh
 
-    from labels.geometry import split_shared_vertices
+    from funcbin.labels.geometry import split_shared_vertices
 
     rh, hh = spec.head_diameter_m / 2, spec.head_height_m
     rM, rm = spec.major_diameter_m / 2, spec.minor_diameter_m / 2
@@ -277,7 +277,7 @@ def builtin_parts() -> list[Part]:
 
 def make_parts(out_dir: str | Path) -> list[Path]:
     """Write every built-in part (PLY + sidecar) into ``out_dir``; returns the PLY paths."""
-    from labels.partio import save_part
+    from funcbin.labels.partio import save_part
 
     out = Path(out_dir)
     paths = []

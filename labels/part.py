@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from labels import taxonomy
+from funcbin.labels import taxonomy
 
 
 @dataclass

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from funcbin.errors import UserError
-from labels import taxonomy
-from labels.part import Hole, Part, Region
+from funcbin.labels import taxonomy
+from funcbin.labels.part import Hole, Part, Region
 
 log = logging.getLogger(__name__)
 
@@ -146,7 +146,7 @@ def load_part(
     else:
         part = _from_colors(mesh, path, family, tolerance)
     if validate:
-        from labels.consistency import sanity_findings
+        from funcbin.labels.consistency import sanity_findings
 
         errors = [f for f in sanity_findings(part) if f.level == "error"]
         if errors:
@@ -229,8 +229,8 @@ def build_part(name: str, mesh, vertex_function: np.ndarray, family: str | None 
     none; first face); hole regions follow, in the order of their rings. A rod's ring
     around the biggest hole is ``big_end``, the others ``small_end``.
     """
-    from labels.geometry import face_components, fit_ring_holes
-    from labels.part import _face_majority
+    from funcbin.labels.geometry import face_components, fit_ring_holes
+    from funcbin.labels.part import _face_majority
 
     vf = np.asarray(vertex_function, dtype=np.uint8)
     faces = np.asarray(mesh.faces, dtype=np.int64)

@@ -10,14 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
-from labels import taxonomy
+from funcbin.labels import taxonomy
 
 VIEWS = (("top", 90.0, -90.0), ("front", 0.0, -90.0), ("side", 0.0, 0.0), ("oblique", 35.0, -60.0))
 
 
 def _shade(part) -> np.ndarray:
     """(F, 4) RGBA face colours: the function colour times a simple light term."""
-    from labels.geometry import face_normals_areas
+    from funcbin.labels.geometry import face_normals_areas
 
     faces = np.asarray(part.mesh.faces)
     normals, _ = face_normals_areas(part.mesh.vertices, faces)

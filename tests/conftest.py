@@ -35,8 +35,8 @@ def tiny_dataset(tmp_path_factory):
     Read it with ``datagen.io.load_frame(path, scene, frame)`` and the COCO files under
     ``path / "annotations"``; do not modify it (copy it first).
     """
-    from datagen.config import load_config
-    from datagen.pipeline import generate
+    from funcbin.datagen.config import load_config
+    from funcbin.datagen.pipeline import generate
 
     root = tmp_path_factory.mktemp("tiny_dataset")
     cfg = load_config(None, {**TINY_DATASET_CONFIG, "physics": {"cache_dir": str(root / "cache")}})

@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from assembly.trial import TrialConfig, TrialScene, assembly_hole, run_trial
+from funcbin.assembly.trial import TrialConfig, TrialScene, assembly_hole, run_trial
 
 BIN = {"inner_size_m": [0.4, 0.3], "wall_height_m": 0.12, "wall_thickness_m": 0.05}
 
 
 @pytest.fixture(scope="module")
 def rod(tmp_path_factory):
-    from datagen.decompose import collision_obj
-    from labels import load_part
+    from funcbin.datagen.decompose import collision_obj
+    from funcbin.labels import load_part
 
     part = load_part("labels/parts/rod_A.ply")
     obj = collision_obj(part, tmp_path_factory.mktemp("hulls"))
@@ -133,8 +133,8 @@ def test_no_candidate_is_recorded_as_no_estimate(rod):
 
 
 def test_estimator_config_gets_the_cells_bin_and_pre_grasp_not_part_poses():
-    from assembly.config import TrialsConfig
-    from assembly.run import _estimator_cfg
+    from funcbin.assembly.config import TrialsConfig
+    from funcbin.assembly.run import _estimator_cfg
 
     cfg = TrialsConfig()
     for method in ("baseline", "fc_or"):
@@ -151,8 +151,8 @@ def test_the_trial_records_how_the_part_sat_in_the_grip(rod):
     """Per phase, the part's pose in the gripper against before the close, and where the
     carried A is against the true hole: a jaw turned 15 deg off across-the-bar squares the
     bar between the pads at the close, which moves the hole off the A the robot carries."""
-    from assembly.report import CSV_FIELDS
-    from assembly.trial import GRIP_PHASES
+    from funcbin.assembly.report import CSV_FIELDS
+    from funcbin.assembly.trial import GRIP_PHASES
 
     part, scene, T, top = rod
     x_bar, _, a_world = _bar_and_ring(part, T)
@@ -314,10 +314,10 @@ def test_the_second_look_measures_A_on_the_held_part_and_corrects_a_wrong_estima
     """An estimate whose A is 12 mm off the hole misses the shaft (the spiral reaches 8 mm); with the second look the
     camera images the lifted part (the gripper in front of it), the method measures the
     hole again, and the part goes over. Through the palm the hole is not seen: A stays."""
-    from assembly import run as R
-    from assembly.config import TrialsConfig
-    from datagen.render import Renderer
-    from datagen.scene import bin_boxes
+    from funcbin.assembly import run as R
+    from funcbin.assembly.config import TrialsConfig
+    from funcbin.datagen.render import Renderer
+    from funcbin.datagen.scene import bin_boxes
 
     part, scene, T, top = rod
     x_bar, _, a_world = _bar_and_ring(part, T)
@@ -328,7 +328,8 @@ def test_the_second_look_measures_A_on_the_held_part_and_corrects_a_wrong_estima
     b = tcfg.pile
     renderer = Renderer(part, bin_boxes(b.inner_size_m, b.wall_height_m, b.wall_thickness_m))
     for method in tcfg.methods:
-        look = R._looker(tcfg, R.Source(), part, renderer, R._estimator_cfg(tcfg, method))
+        look = R._looker(tcfg, R.Source(), part, renderer, R._estimator_cfg(tcfg, method),
+                         np.random.default_rng(0))
         res = run_trial(scene, est, TrialConfig(), look=look)
         assert res.success, (method, res)
         assert 12.0 < res.look_mm < 15.0 and res.a_hover_mm < 2.0  # 12 mm across, A on the top face
@@ -342,7 +343,7 @@ def test_the_second_look_measures_A_on_the_held_part_and_corrects_a_wrong_estima
 
 
 def test_box_depth_is_the_nearest_face_along_the_camera_axis():
-    from assembly.geometry import box_depth
+    from funcbin.assembly.geometry import box_depth
 
     K = np.array([[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]])
     T_cam = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -360,7 +361,7 @@ def test_a_self_locking_grip_is_not_pushed_open_and_squeezes_with_the_grip_force
     # stopped under a load far above the grip force; a force-bounded position motor opens
     import pybullet as pb
 
-    from assembly.gripper import Gripper, GripperConfig
+    from funcbin.assembly.gripper import Gripper, GripperConfig
 
     cid = pb.connect(pb.DIRECT)
     try:
@@ -399,8 +400,8 @@ def test_a_self_locking_grip_is_not_pushed_open_and_squeezes_with_the_grip_force
 
 @pytest.fixture(scope="module")
 def long_rod(tmp_path_factory):
-    from datagen.decompose import collision_obj
-    from labels import load_part
+    from funcbin.datagen.decompose import collision_obj
+    from funcbin.labels import load_part
 
     part = load_part("labels/parts/rod_D.ply")  # 22 cm long
     return part, str(collision_obj(part, tmp_path_factory.mktemp("hulls_d")))
@@ -445,8 +446,8 @@ def test_the_gripper_clears_the_shaft_top_by_its_lowest_link_near_the_axis():
     # a pad (11 mm out) too: 4 cm
     import pybullet as pb
 
-    from assembly.gripper import Gripper, GripperConfig
-    from assembly.trial import _shaft_clearance
+    from funcbin.assembly.gripper import Gripper, GripperConfig
+    from funcbin.assembly.trial import _shaft_clearance
 
     cid = pb.connect(pb.DIRECT)
     try:

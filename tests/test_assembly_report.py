@@ -5,7 +5,7 @@ import io
 
 import pytest
 
-from assembly import report
+from funcbin.assembly import report
 
 # a small trials.csv as a run writes it (only the columns the counts read)
 CSV = """rod,trial,method,success,reason,attempts,a_est_mm

@@ -30,7 +30,7 @@ def small_config(tmp_path_factory):
 
 
 def test_same_seed_same_table_serial_or_pool(small_config, tmp_path):
-    from assembly.main import trials
+    from funcbin.assembly.main import trials
 
     a = trials(small_config, out=tmp_path / "a", workers=1)
     b = trials(small_config, out=tmp_path / "b", workers=2)
@@ -54,8 +54,8 @@ def test_same_seed_same_table_serial_or_pool(small_config, tmp_path):
 def test_a_retry_takes_the_best_candidate_not_yet_tried():
     import numpy as np
 
-    from assembly.config import TrialsConfig
-    from assembly.run import _untried
+    from funcbin.assembly.config import TrialsConfig
+    from funcbin.assembly.run import _untried
 
     cands = [{"G": {"position_world": [0.0, 0.0, 0.05]}}, {"G": {"position_world": [0.01, 0.0, 0.05]}},
              {"G": {"position_world": [0.1, 0.0, 0.05]}}]
@@ -71,12 +71,12 @@ def test_a_path_the_planner_refuses_costs_no_retry_and_the_next_candidate_is_tri
 
     import numpy as np
 
-    import assembly.trial as trial
-    from assembly import run
-    from assembly.config import load_trials_config
-    from assembly.trial import TrialResult
+    import funcbin.assembly.trial as trial
+    from funcbin.assembly import run
+    from funcbin.assembly.config import load_trials_config
+    from funcbin.assembly.trial import TrialResult
 
-    est_mod = sys.modules["estimator.estimate"]
+    est_mod = sys.modules["funcbin.estimator.estimate"]
     cands = [{"G": {"position_world": [0.05 * i, 0.0, 0.02]}, "A": {"position_world": [0.0, 0.0, 0.02]},
               "part_id": i} for i in range(6)]
     images = []
@@ -130,8 +130,8 @@ def test_trials_on_dataset_frames(tiny_dataset, tmp_path):
     """--dataset: the piles are the dataset's frames (its poses, depth and label maps)."""
     import json
 
-    from assembly.main import trials
-    from assembly.trial import REASONS
+    from funcbin.assembly.main import trials
+    from funcbin.assembly.trial import REASONS
 
     cfg = tmp_path / "d.yaml"
     cfg.write_text(f"trials_per_rod: 1\nrods: [rod_B]\nmethods: [fc]\nworkers: 1\nsnapshots: 0\n"
@@ -151,9 +151,9 @@ def test_trials_on_dataset_frames(tiny_dataset, tmp_path):
 def test_model_detections_become_estimator_masks():
     import numpy as np
 
-    from assembly.run import model_masks
-    from estimator.config import EstimatorConfig
-    from labels.taxonomy import categories
+    from funcbin.assembly.run import model_masks
+    from funcbin.estimator.config import EstimatorConfig
+    from funcbin.labels.taxonomy import categories
 
     cats = categories("connecting_rod")
 
@@ -191,7 +191,7 @@ camera: {{width: 320, height: 240, fx_px: 290.0, height_m: 0.75}}
 
 @pytest.fixture(scope="module")
 def straight_trials(tmp_path_factory):
-    from assembly.main import trials
+    from funcbin.assembly.main import trials
 
     d = tmp_path_factory.mktemp("resume")
     cfg = d / "c.yaml"
@@ -209,8 +209,8 @@ def test_oracle_masks_put_most_rods_in(straight_trials):
 
 
 def test_trials_stopped_then_resumed_equal_the_straight_run(straight_trials, tmp_path, monkeypatch):
-    from assembly import run
-    from assembly.main import trials
+    from funcbin.assembly import run
+    from funcbin.assembly.main import trials
 
     cfg, _ = straight_trials
     real = run.run_job
@@ -247,7 +247,7 @@ def test_resume_of_another_config_or_of_nothing_is_refused(straight_trials, tmp_
 
 
 def test_out_that_is_a_file_is_refused_before_any_trial(straight_trials, tmp_path, capsys, monkeypatch):
-    from assembly import run
+    from funcbin.assembly import run
 
     cfg, _ = straight_trials
     monkeypatch.setattr(run, "run_job", lambda *a: pytest.fail("a trial ran"))

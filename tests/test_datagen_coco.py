@@ -17,7 +17,7 @@ pytestmark = pytest.mark.filterwarnings("ignore:__array__ implementation:Depreca
 from pycocotools import mask as mask_utils  # noqa: E402
 from test_datagen_render import FLOOR, THICK, H, K, W, down_camera, flat_pose, make_part  # noqa: E402
 
-from labels import taxonomy  # noqa: E402
+from funcbin.labels import taxonomy  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +28,7 @@ def part():
 @pytest.fixture(scope="module")
 def pile(part):
     """Three rods, two overlapping, one hole covered, seen from above."""
-    from datagen.render import Renderer
+    from funcbin.datagen.render import Renderer
 
     r = Renderer(part, FLOOR)
     poses = {
@@ -48,7 +48,7 @@ def _decode(seg):
 
 
 def test_each_mask_equals_its_regions_pixels(pile, part):
-    from datagen.coco import frame_records
+    from funcbin.datagen.coco import frame_records
 
     fn, obj, stats = frame_records(pile, part, image_id=5, first_ann_id=11, min_area_px=1)
     ids = [a["id"] for a in fn + obj]
@@ -86,7 +86,7 @@ def test_each_mask_equals_its_regions_pixels(pile, part):
 
 def test_hole_regions_recovered_from_maps_on_disk(pile, part):
     """hole.png stores only the part id; the two holes of a part are told apart again."""
-    from datagen.coco import frame_records, hole_regions_from_maps
+    from funcbin.datagen.coco import frame_records, hole_regions_from_maps
 
     disk = {k: pile[k] for k in ("instance", "region", "hole")}
     np.testing.assert_array_equal(hole_regions_from_maps(disk, part), pile["hole_region"])
@@ -96,7 +96,7 @@ def test_hole_regions_recovered_from_maps_on_disk(pile, part):
 
 
 def test_min_area_filter_drops_small_regions(pile, part):
-    from datagen.coco import frame_records
+    from funcbin.datagen.coco import frame_records
 
     fn_all, obj_all, stats = frame_records(pile, part, 1, 1, min_area_px=1)
     areas = sorted(a["area"] for a in fn_all)
@@ -113,7 +113,7 @@ def test_cocoeval_of_ground_truth_against_itself_is_ap_1(pile, part, tmp_path):
     from pycocotools.coco import COCO
     from pycocotools.cocoeval import COCOeval
 
-    from datagen.coco import build, frame_records
+    from funcbin.datagen.coco import build, frame_records
 
     images, anns = [], []
     for i, (maps, ax) in enumerate(((pile, 0), (pile, 1)), start=1):
@@ -142,7 +142,7 @@ def test_cocoeval_of_ground_truth_against_itself_is_ap_1(pile, part, tmp_path):
 
 
 def test_torchvision_compatible_masks_read_by_frpyobjects(pile, part):
-    from datagen.coco import frame_records
+    from funcbin.datagen.coco import frame_records
 
     fn_c, obj_c, _ = frame_records(pile, part, 1, 1, 1)
     fn_u, obj_u, _ = frame_records(pile, part, 1, 1, 1, torchvision_compatible=True)
@@ -159,7 +159,7 @@ def test_torchvision_compatible_masks_read_by_frpyobjects(pile, part):
 
 
 def test_build_rejects_dangling_image_ids():
-    from datagen.coco import build
+    from funcbin.datagen.coco import build
 
     with pytest.raises(ValueError, match="image_id 9"):
         build([{"id": 1}], [{"id": 1, "image_id": 9}], [])
@@ -170,8 +170,8 @@ def test_build_rejects_dangling_image_ids():
 def test_previews_colour_functions_holes_and_outlines(tiny_dataset, tmp_path):
     import cv2
 
-    from datagen.io import load_frame
-    from datagen.preview import write_previews
+    from funcbin.datagen.io import load_frame
+    from funcbin.datagen.preview import write_previews
 
     paths = write_previews(tiny_dataset, tmp_path / "prev", n=2)
     assert [p.name for p in paths] == ["000000_f00.png", "000000_f01.png"]
@@ -191,7 +191,7 @@ def test_previews_colour_functions_holes_and_outlines(tiny_dataset, tmp_path):
 
 
 def test_previews_name_a_folder_that_is_not_a_dataset(tmp_path):
-    from datagen.preview import write_previews
+    from funcbin.datagen.preview import write_previews
     from funcbin.errors import UserError
 
     with pytest.raises(UserError, match="not a funcbin dataset"):
@@ -201,7 +201,7 @@ def test_previews_name_a_folder_that_is_not_a_dataset(tmp_path):
 
 def test_strip_rle_equals_pycocotools_on_the_full_mask():
     """Masks touching the image corners and edges encode as pycocotools encodes them."""
-    from datagen.coco import _encode
+    from funcbin.datagen.coco import _encode
 
     rng = np.random.default_rng(1)
     h, w = 7, 9

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from datagen import pipeline
-from datagen.config import load_config
 from funcbin.cli import main
+from funcbin.datagen import pipeline
+from funcbin.datagen.config import load_config
 
 # the shipped split fractions; 10 scenes give each split at least one
 SHIPPED_SPLITS = {

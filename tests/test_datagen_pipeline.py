@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from datagen import pipeline
-from datagen.config import load_config
 from funcbin.cli import main
+from funcbin.datagen import pipeline
+from funcbin.datagen.config import load_config
 
 SMALL = {
     "scenes": 3,
@@ -180,7 +180,7 @@ def test_bad_config_is_one_line_exit_2_nothing_written(tmp_path, capsys, yaml_te
 
 
 def test_a_part_failing_parts_check_is_refused(tmp_path, capsys):
-    import labels
+    from funcbin import labels
 
     mm = labels.load_part("labels/parts/rod_A.ply")
     mm.mesh.apply_scale(1000.0)  # a CAD export in millimetres
@@ -208,7 +208,7 @@ def test_empty_bin_has_no_annotations(cache, tmp_path):
     fns = json.loads((out / "annotations" / "functions_train.json").read_text())
     objs = json.loads((out / "annotations" / "objects_train.json").read_text())
     assert len(fns["images"]) == 2 and fns["annotations"] == [] and objs["annotations"] == []
-    from datagen.io import load_frame
+    from funcbin.datagen.io import load_frame
 
     f = load_frame(out, 0, 0)
     assert f["instance"].max() == 0 and f["function"].max() == 0 and f["hole"].max() == 0
@@ -220,7 +220,7 @@ def test_load_frame_and_coco_files_follow_the_contract(straight):
     from pycocotools import mask as mask_util
     from pycocotools.coco import COCO
 
-    from datagen.io import load_frame
+    from funcbin.datagen.io import load_frame
 
     manifest = json.loads((straight / "dataset.json").read_text())
     assert manifest["format"] == "funcbin-dataset/1"

@@ -8,8 +8,8 @@ import os
 import numpy as np
 import pytest
 
-from labels import taxonomy
-from labels.part import Hole, Part, Region
+from funcbin.labels import taxonomy
+from funcbin.labels.part import Hole, Part, Region
 
 trimesh = pytest.importorskip("trimesh")
 pytest.importorskip("embreex")
@@ -86,7 +86,7 @@ def part():
 
 @pytest.fixture(scope="module")
 def flat(part):
-    from datagen.render import Renderer
+    from funcbin.datagen.render import Renderer
 
     r = Renderer(part, FLOOR)
     pose = flat_pose(-0.05, 0.02)
@@ -164,7 +164,7 @@ def test_function_and_region_maps_equal_the_face_labels(flat, part):
 
 
 def test_silhouette_counts_occluded_pixels(part):
-    from datagen.render import Renderer
+    from funcbin.datagen.render import Renderer
 
     r = Renderer(part, FLOOR)
     below = flat_pose(-0.05, 0.0)
@@ -184,7 +184,7 @@ def test_silhouette_counts_occluded_pixels(part):
 
 
 def test_hole_covered_by_another_part_is_not_seen_through(part):
-    from datagen.render import Renderer
+    from funcbin.datagen.render import Renderer
 
     r = Renderer(part, FLOOR)
     below = flat_pose(0.0, 0.0)
@@ -203,7 +203,7 @@ def test_hole_covered_by_another_part_is_not_seen_through(part):
 def test_tilted_view_keeps_labels_consistent(part):
     """A camera off to the side: hole pixels never show the holed part itself and every
     visible part pixel carries a region and a function."""
-    from datagen.render import Renderer
+    from funcbin.datagen.render import Renderer
 
     r = Renderer(part, FLOOR)
     a = 0.5
@@ -231,7 +231,7 @@ def _plane(h=120, w=160, z=0.8):
 
 
 def test_sensor_off_is_the_exact_ground_truth(flat):
-    from datagen.sensor import SensorConfig, apply
+    from funcbin.datagen.sensor import SensorConfig, apply
 
     _, _, m = flat
     before = m["depth_m"].copy()
@@ -241,7 +241,7 @@ def test_sensor_off_is_the_exact_ground_truth(flat):
 
 
 def test_sensor_noise_grows_with_distance_as_configured():
-    from datagen.sensor import SensorConfig, apply
+    from funcbin.datagen.sensor import SensorConfig, apply
 
     cfg = SensorConfig(enabled=True, noise_a_m=0.0005, noise_b_per_m=0.002, quant_step_m=0.0,
                        grazing_deg=90.0, edge_width_px=0)
@@ -262,7 +262,7 @@ def test_sensor_noise_grows_with_distance_as_configured():
 
 
 def test_sensor_quantises_to_its_step():
-    from datagen.sensor import SensorConfig, apply
+    from funcbin.datagen.sensor import SensorConfig, apply
 
     depth, normal = _plane(z=0.8123)
     cfg = SensorConfig(enabled=True, noise_a_m=0.002, noise_b_per_m=0.0, quant_step_m=0.0025,
@@ -274,7 +274,7 @@ def test_sensor_quantises_to_its_step():
 
 
 def test_sensor_drops_grazing_and_edge_pixels():
-    from datagen.sensor import SensorConfig, apply
+    from funcbin.datagen.sensor import SensorConfig, apply
 
     depth, normal = _plane(h=100, w=100, z=0.8)
     depth[:, 50:] = 0.7  # a 10 cm step at column 50
@@ -295,7 +295,7 @@ def test_sensor_drops_grazing_and_edge_pixels():
 
 
 def test_sensor_config_names_the_bad_key():
-    from datagen.sensor import SensorConfig
+    from funcbin.datagen.sensor import SensorConfig
 
     for kw, key in (({"noise_a_m": -1.0}, "sensor.noise_a_m"), ({"grazing_deg": 120.0}, "sensor.grazing_deg"),
                     ({"edge_width_px": -1}, "sensor.edge_width_px"), ({"quant_step_m": 1.0}, "sensor.quant_step_m")):
@@ -305,7 +305,7 @@ def test_sensor_config_names_the_bad_key():
 
 def test_bin_walls_match_an_independent_ray_cast(part):
     """Floor and walls of a bin seen obliquely: depth and normals equal trimesh's ray cast."""
-    from datagen.render import Renderer
+    from funcbin.datagen.render import Renderer
 
     hx, hy, t, hw = 0.2, 0.15, 0.03, 0.1
     boxes = [
@@ -356,8 +356,8 @@ def test_bin_walls_match_an_independent_ray_cast(part):
 def test_built_in_rod_lying_flat_has_exact_depth_labels_and_hole_disks():
     """labels/parts/rod_A.ply, the built-in rod: ring top depth, ring category and both
     hole disks (radius diameter_m * f / z / 2 about the projected hole centre)."""
-    import labels
-    from datagen.render import Renderer
+    from funcbin import labels
+    from funcbin.datagen.render import Renderer
 
     path = os.path.join(os.path.dirname(__file__), "..", "labels", "parts", "rod_A.ply")
     if not os.path.exists(path):
@@ -390,7 +390,7 @@ def test_built_in_rod_lying_flat_has_exact_depth_labels_and_hole_disks():
 def test_same_poses_and_camera_give_the_same_bytes(part):
     """Fresh renderers and a renderer that rendered another pile in between agree byte
     for byte (datasets must be reproducible)."""
-    from datagen.render import Renderer
+    from funcbin.datagen.render import Renderer
 
     a = {1: flat_pose(-0.05, 0.0), 2: flat_pose(0.0, 0.02, z=THICK * 1.5 + 1e-4, yaw=1.0)}
     b = {4: flat_pose(0.02, -0.03, yaw=0.3)}

@@ -4,8 +4,8 @@ and the ground truth of a rod lying flat."""
 import numpy as np
 import pytest
 
-import labels
-from datagen import decompose, physics, scene
+from funcbin import labels
+from funcbin.datagen import decompose, physics, scene
 
 RODS = ["rod_A", "rod_B", "rod_C", "rod_D"]
 
@@ -110,7 +110,7 @@ def _drop_ring_over_standing_rod(obj_path, rod):
     """Rod 1 stands fixed on its big end (small end up, a post 18 cm tall); rod 2 is
     dropped flat with its big-end hole centred over it. Returns rod 2's big-hole centre
     (world) and the post's top height."""
-    from datagen.scene import pose_matrix
+    from funcbin.datagen.scene import pose_matrix
 
     big = rod.region("big_end_hole").hole
     lo, hi = rod.mesh.bounds
@@ -171,9 +171,9 @@ def test_pile_faults_name_the_reason(parts, cache):
 def test_one_rod_lying_flat_action_point_is_the_hole_centre(tmp_path):
     """Scene with one rod: it settles flat, scene.json's hole centres sit at mid-thickness
     and agree within 1 mm with the centres back-projected from the hole pixels."""
-    from datagen.config import load_config
-    from datagen.io import load_frame, load_scene
-    from datagen.pipeline import generate
+    from funcbin.datagen.config import load_config
+    from funcbin.datagen.io import load_frame, load_scene
+    from funcbin.datagen.pipeline import generate
 
     cfg = load_config(None, {
         "scenes": 1, "parts": ["rod_B"], "parts_per_scene": [1, 1], "views_per_pile": 1, "picking_steps": 0,

@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from estimator import synthetic as S
-from estimator.config import EstimatorConfig, load_config
-from estimator.estimate import estimate
 from funcbin import depth as fdepth
 from funcbin.errors import UserError
+from funcbin.estimator import synthetic as S
+from funcbin.estimator.config import EstimatorConfig, load_config
+from funcbin.estimator.estimate import estimate
 from funcbin.io import dumps_json
-from labels import taxonomy
+from funcbin.labels import taxonomy
 
 K = S.camera_K()
 
@@ -237,7 +237,7 @@ def test_min_filter_graspability_equals_domae_binarised_levels():
     # insertion the test changes, so those levels are exhaustive).
     import cv2
 
-    from estimator.graspability import FREE_DEPTH_M, graspable_map
+    from funcbin.estimator.graspability import FREE_DEPTH_M, graspable_map
 
     rod = S.FlatRod((-0.02, 0.0), 0.4, 0.78)
     depth, _, lab, _, _ = S.render_rods([rod, S.FlatRod((0.02, 0.07), 2.0, 0.77)], K)
@@ -286,7 +286,7 @@ def test_obliquely_seen_holes_are_left_out():
 
 
 def test_model_detections_become_masks_with_taxonomy_functions():
-    from estimator.sources import model_masks, model_objects
+    from funcbin.estimator.sources import model_masks, model_objects
 
     depth, _, _, masks, objects = _scene([ROD])
     cats = {c["name"]: c for c in taxonomy.categories("connecting_rod")}
@@ -317,7 +317,7 @@ def test_model_detections_become_masks_with_taxonomy_functions():
 def test_oracle_masks_decode_compressed_and_uncompressed_rle():
     from pycocotools import mask as mask_utils
 
-    from estimator.sources import _decode
+    from funcbin.estimator.sources import _decode
 
     rng = np.random.default_rng([3, 0])
     m = rng.random((7, 5)) > 0.6
@@ -352,8 +352,8 @@ def test_bolt_without_action_assist_takes_its_action_mask_directly():
 
 
 def test_path_hits_flags_gripper_points_inside_matter_and_outside_the_bin():
-    from estimator.config import EstimatorConfig
-    from estimator.estimate import gripper_points, path_hits
+    from funcbin.estimator.config import EstimatorConfig
+    from funcbin.estimator.estimate import gripper_points, path_hits
 
     K = np.array([[580.0, 0, 320], [0, 580.0, 240], [0, 0, 1]])
     depth = np.full((480, 640), 0.70)  # a flat floor 0.70 m from the camera
@@ -393,7 +393,7 @@ def test_path_hits_flags_gripper_points_inside_matter_and_outside_the_bin():
 
 
 def test_squaring_turn_is_the_angle_the_pads_turn_an_oblique_bar():
-    from estimator.estimate import squaring_turn
+    from funcbin.estimator.estimate import squaring_turn
 
     down, across = np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])  # bar along x
     for deg in (0.0, 15.0, -30.0, 80.0):
@@ -406,7 +406,7 @@ def test_squaring_turn_is_the_angle_the_pads_turn_an_oblique_bar():
 
 
 def test_grasp_off_the_middle_reports_how_far_the_pads_move_the_part():
-    from estimator.graspability import _centred
+    from funcbin.estimator.graspability import _centred
 
     m = np.zeros((9, 40), bool)
     m[:, 10:21] = True  # the region spans columns 10..20 between the pads: middle 15
@@ -417,8 +417,8 @@ def test_grasp_off_the_middle_reports_how_far_the_pads_move_the_part():
 
 
 def test_rank_puts_blocked_then_tilted_then_oblique_then_leaning_grasps_after_the_rest():
-    from estimator.config import EstimatorConfig
-    from estimator.estimate import rank_key
+    from funcbin.estimator.config import EstimatorConfig
+    from funcbin.estimator.estimate import rank_key
 
     cfg = EstimatorConfig()
 
@@ -436,8 +436,8 @@ def test_rank_puts_blocked_then_tilted_then_oblique_then_leaning_grasps_after_th
 
 
 def test_rank_puts_grasps_on_covered_parts_and_open_rings_after_the_rest_but_before_blocked():
-    from estimator.config import EstimatorConfig
-    from estimator.estimate import rank_key
+    from funcbin.estimator.config import EstimatorConfig
+    from funcbin.estimator.estimate import rank_key
 
     cfg = EstimatorConfig()
 
@@ -458,7 +458,7 @@ def test_rank_puts_grasps_on_covered_parts_and_open_rings_after_the_rest_but_bef
 
 
 def test_covered_fraction_sees_a_neighbour_lying_over_the_part():
-    from estimator.estimate import covered_fraction
+    from funcbin.estimator.estimate import covered_fraction
 
     cfg = EstimatorConfig()
     depth = np.full((120, 160), 0.75, np.float32)  # the bin floor
@@ -493,7 +493,7 @@ def test_a_failed_grasp_is_not_found_again_where_the_robot_is_told_to_avoid():
 
 
 def test_a_grasp_blocked_by_the_bin_wall_is_approached_tilted_about_the_jaw_axis():
-    from estimator.estimate import gripper_points, path_hits
+    from funcbin.estimator.estimate import gripper_points, path_hits
 
     rod = S.FlatRod(centre_xy=(-0.05, 0.01), yaw_rad=0.0, z_top_m=0.785)  # bar along x
     depth, inst, lab, hole_of, hole_cls = S.render_rods([rod], K)

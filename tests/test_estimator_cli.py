@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from pycocotools import mask as mask_utils
 
-from estimator import synthetic as S
 from funcbin.cli import main
 from funcbin.depth import m_to_mm
-from labels import taxonomy
+from funcbin.estimator import synthetic as S
+from funcbin.labels import taxonomy
 
 K = S.camera_K()
 FLOOR = 0.8

@@ -13,7 +13,7 @@ import torch
 
 from funcbin.cli import main as cli
 from funcbin.depth import encode_u8, m_to_mm, mm_to_m
-from labels import taxonomy
+from funcbin.labels import taxonomy
 
 FAMILY = "connecting_rod"
 P_MIN, P_MAX = 0.5, 1.0
@@ -81,7 +81,7 @@ def _input(d):
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     """A resnet18_fpn_tiny trained for a few steps, saved in the CONTRACTS.md checkpoint format."""
-    from train.model import ModelConfig, build_model
+    from funcbin.train.model import ModelConfig, build_model
 
     torch.manual_seed(0)
     cfg = ModelConfig(**CFG)
@@ -121,8 +121,8 @@ def bundle(checkpoint, dataset):
 
 
 def test_model_encodes_raw_depth_as_eq1_over_255_metres_or_millimetres(checkpoint):
-    from infer.build import eager_from_checkpoint
-    from infer.files import read_checkpoint
+    from funcbin.infer.build import eager_from_checkpoint
+    from funcbin.infer.files import read_checkpoint
 
     module, _ = eager_from_checkpoint(read_checkpoint(checkpoint), checkpoint)
     d = np.array([[0.0, 0.5, 0.7, 1.0, 1.3, np.nan]], np.float32)
@@ -152,7 +152,7 @@ m = torch.jit.load(sys.argv[1])
 d = np.load(sys.argv[2])
 raw = m(torch.from_numpy(d))
 assert "train" not in sys.modules and "infer" not in sys.modules
-import infer
+from funcbin import infer
 batch = infer.load(sys.argv[1])([np.round(d * 1000).astype(np.uint16)] * 2)  # millimetres, batched
 assert "train" not in sys.modules, "loading model.pt imported training code"
 np.savez(sys.argv[3], **{"m_" + k: v.numpy() for k, v in raw.items()},
@@ -162,7 +162,7 @@ print(json.dumps(json.loads(m.meta)["categories"]))
 
 
 def test_exported_model_in_fresh_process_gives_eager_outputs(bundle, checkpoint, tmp_path):
-    import infer
+    from funcbin import infer
 
     d = mm_to_m(m_to_mm(_scene(7)[0]))
     np.save(tmp_path / "d.npy", d)
@@ -221,7 +221,7 @@ def test_predict_on_dataset_scenes_writes_results_cocoeval_accepts(bundle, tiny_
 
 
 def test_overlay_paints_masks_in_function_colours():
-    from infer.results import overlay
+    from funcbin.infer.results import overlay
 
     d = np.full((50, 60), 0.75, np.float32)
     m = np.zeros((1, 50, 60), np.float32)
@@ -236,7 +236,7 @@ def test_overlay_paints_masks_in_function_colours():
 
 
 def test_coco_eval_of_ground_truth_is_ap_one_per_category(dataset):
-    from infer.results import coco_eval, table
+    from funcbin.infer.results import coco_eval, table
 
     gt = json.loads((dataset / "annotations" / "functions_test.json").read_text())
     perfect = [dict(a, score=1.0) for a in gt["annotations"]]
@@ -271,7 +271,7 @@ def test_evaluate_prints_table_and_writes_json(bundle, tiny_dataset, dataset, tm
 
 
 def _foreign_torchscript(path):
-    from infer.files import quiet_torchscript
+    from funcbin.infer.files import quiet_torchscript
 
     with quiet_torchscript():
         torch.jit.script(torch.nn.Linear(2, 2)).save(str(path))
@@ -304,9 +304,9 @@ def test_bad_model_file_is_one_line_exit_2(make, tmp_path, dataset, capsys):
 
 
 def test_export_writes_nothing_when_parity_fails(checkpoint, monkeypatch, tmp_path, capsys):
-    import infer.export
-    from infer.build import eager_from_checkpoint
-    from infer.files import read_checkpoint
+    import funcbin.infer.export as infer_export
+    from funcbin.infer.build import eager_from_checkpoint
+    from funcbin.infer.files import read_checkpoint
 
     def other_weights(module):
         other, _ = eager_from_checkpoint(read_checkpoint(checkpoint), checkpoint)
@@ -314,7 +314,7 @@ def test_export_writes_nothing_when_parity_fails(checkpoint, monkeypatch, tmp_pa
             other.model.roi_heads.box_predictor.bbox_pred.bias.add_(3.0)
         return other
 
-    monkeypatch.setattr(infer.export, "_script", other_weights)
+    monkeypatch.setattr(infer_export, "_script", other_weights)
     out = tmp_path / "model.pt"
     assert cli(["export", "--checkpoint", str(checkpoint), "--out", str(out), "--samples", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -323,7 +323,7 @@ def test_export_writes_nothing_when_parity_fails(checkpoint, monkeypatch, tmp_pa
 
 
 def test_compare_detections_tolerates_only_score_floor_stragglers():
-    from infer.export import Tolerance, compare_detections
+    from funcbin.infer.export import Tolerance, compare_detections
 
     m = np.zeros((3, 4, 4), np.float32)
     m[:, 1:3, 1:3] = 1
@@ -341,7 +341,7 @@ def test_compare_detections_tolerates_only_score_floor_stragglers():
 
 
 def test_predictor_batches_like_single_images(bundle):
-    import infer
+    from funcbin import infer
 
     p = infer.load(bundle, batch_size=2)
     assert p.kind == "torchscript" and p.categories == taxonomy.categories(FAMILY)
@@ -356,7 +356,7 @@ def test_predictor_batches_like_single_images(bundle):
 
 
 def test_score_threshold_drops_detections_before_their_masks_and_changes_nothing_else(bundle, checkpoint):
-    import infer
+    from funcbin import infer
 
     for path in (bundle, checkpoint):
         p = infer.load(path)
@@ -374,7 +374,7 @@ def test_score_threshold_drops_detections_before_their_masks_and_changes_nothing
 
 def test_objects_checkpoint_gets_object_categories_and_bad_family_is_user_error():
     from funcbin.errors import UserError
-    from infer.build import meta_of
+    from funcbin.infer.build import meta_of
 
     ck = {"family": "connecting_rod+bolt", "task": "objects", "model_config": CFG,
           "input": {"encoding": "depth_u8", "p_min_m": P_MIN, "p_max_m": P_MAX, "channels": "depth3"}}
@@ -389,9 +389,9 @@ def test_objects_checkpoint_gets_object_categories_and_bad_family_is_user_error(
 def test_mask_threshold_goes_from_the_model_config_to_the_predictor_results_and_estimator(bundle, checkpoint, tmp_path):
     from pycocotools import mask as mask_util
 
-    import infer
-    from estimator.sources import model_masks
-    from infer.results import to_coco
+    from funcbin import infer
+    from funcbin.estimator.sources import model_masks
+    from funcbin.infer.results import to_coco
 
     assert json.loads(bundle.with_suffix(".json").read_text())["mask_threshold"] == 0.5
     ck = torch.load(checkpoint, weights_only=True)

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import trimesh
 
-import labels
+from funcbin import labels
 from funcbin.errors import UserError
-from labels import taxonomy
-from labels.make import RODS, builtin_parts
-from labels.partio import palette_colors, sidecar_path
+from funcbin.labels import taxonomy
+from funcbin.labels.make import RODS, builtin_parts
+from funcbin.labels.partio import palette_colors, sidecar_path
 
 PARTS_DIR = Path(__file__).resolve().parents[1] / "labels" / "parts"
 NAMES = ["rod_A", "rod_B", "rod_C", "rod_D", "bolt"]
@@ -46,7 +46,7 @@ def _painted(part, path: Path, rgb=None) -> Path:
 
 
 def test_committed_parts_are_what_make_writes(tmp_path):
-    from labels.make import make_parts
+    from funcbin.labels.make import make_parts
 
     make_parts(tmp_path)
     for name in NAMES:
@@ -261,7 +261,7 @@ def test_corrupted_copies_fail_with_the_intended_message(built, tmp_path, name):
 def test_a_filled_hole_and_tilted_ring_are_consistency_errors(built):
     import copy
 
-    from labels.part import Hole
+    from funcbin.labels.part import Hole
 
     part = copy.deepcopy(built["rod_B"])
     h = part.region("big_end_hole").hole
@@ -316,7 +316,7 @@ def test_family_is_inferred_or_given(built, tmp_path):
 
 
 def test_painting_a_rods_hole_wall_as_action_is_explained(built, tmp_path):
-    from labels.geometry import split_shared_vertices
+    from funcbin.labels.geometry import split_shared_vertices
 
     rod = built["rod_A"]
     h = rod.region("big_end_hole").hole

@@ -1,4 +1,4 @@
-from labels import taxonomy
+from funcbin.labels import taxonomy
 
 
 def test_rod_categories_refine_action_and_assist_by_end():

@@ -16,12 +16,12 @@ import torch
 from funcbin.cli import main as cli_main
 from funcbin.depth import encode_u8
 from funcbin.errors import UserError
-from labels import taxonomy
-from train.data import AugConfig, DepthCocoDataset, augment, open_split
-from train.encoding import encode
-from train.model import ModelConfig, build_model
-from train.synthetic import write_dataset
-from train.train import DataConfig, OptimConfig, TrainConfig, load_checkpoint, main
+from funcbin.labels import taxonomy
+from funcbin.train.data import AugConfig, DepthCocoDataset, augment, open_split
+from funcbin.train.encoding import encode
+from funcbin.train.model import ModelConfig, build_model
+from funcbin.train.synthetic import write_dataset
+from funcbin.train.train import DataConfig, OptimConfig, TrainConfig, load_checkpoint, main
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = dict(arch="resnet18_fpn_tiny", min_size=96, max_size=128, anchor_sizes=[8, 16, 32, 64, 128],
@@ -132,7 +132,7 @@ def test_dataset_targets_match_coco(syn):
 
 
 def test_reads_the_datagen_tiny_dataset(tiny_dataset):
-    from datagen.io import load_frame
+    from funcbin.datagen.io import load_frame
 
     for task, n_cats in (("functions", len(taxonomy.categories("connecting_rod"))), ("objects", 1)):
         split = open_split(tiny_dataset, task, "train")
@@ -180,7 +180,7 @@ def test_crop_takes_a_window_at_full_resolution_and_drops_slivers():
         seen_strip.append(bool(m[1].any()))
     assert any(seen_strip) and not all(seen_strip)  # windows move
     # a part cut to fewer than CROP_MIN_PX pixels is emptied, not kept as a target
-    from train.data import CROP_MIN_PX
+    from funcbin.train.data import CROP_MIN_PX
 
     masks[1] = 0
     masks[1, 20:26, 0:6] = 1  # 36 px at the left edge: windows starting at x 1..5 cut it
@@ -378,8 +378,8 @@ def test_resume_equals_unbroken_run_and_checkpoint_is_weights_only(syn, tmp_path
 def test_loss_weights_scale_each_loss_in_the_sum_trained_on(syn):
     from torch.utils.data import DataLoader
 
-    from train.data import collate
-    from train.engine import train_one_epoch
+    from funcbin.train.data import collate
+    from funcbin.train.engine import train_one_epoch
 
     ds = DepthCocoDataset(open_split(syn, "functions", "train"), "depth3", NO_AUG, seed=0)
     loader = DataLoader(ds, batch_size=2, collate_fn=collate)
@@ -402,7 +402,7 @@ def test_loss_weights_scale_each_loss_in_the_sum_trained_on(syn):
 
 
 def test_non_finite_loss_stops_with_a_message(syn, tmp_path):
-    from train.engine import TrainingDiverged
+    from funcbin.train.engine import TrainingDiverged
 
     cfg = tiny_cfg(optim={"lr": 1e12, "warmup_steps": 0, "clip_grad_norm": 0.0}, epochs=3)
     with pytest.raises(TrainingDiverged, match="lower optim.lr"):
@@ -503,7 +503,7 @@ def test_resume_into_a_run_of_other_categories_is_refused(syn, tmp_path):
 
 
 def test_shipped_configs_load():
-    from train.train import load_config
+    from funcbin.train.train import load_config
 
     paper = load_config(ROOT / "configs" / "train" / "paper.yaml")
     assert (paper.epochs, paper.data.batch_size, paper.model.arch) == (30, 16, "maskrcnn_resnet50_fpn_v2")

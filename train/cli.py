@@ -29,8 +29,8 @@ def _handler(args: argparse.Namespace) -> int:
     import sys
 
     from funcbin.errors import UserError
-    from train.engine import TrainingDiverged
-    from train.train import load_config, main
+    from funcbin.train.engine import TrainingDiverged
+    from funcbin.train.train import load_config, main
 
     cfg = load_config(args.config)
     if args.epochs is not None:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from funcbin.errors import UserError
-from labels import taxonomy
+from funcbin.labels import taxonomy
 
 log = logging.getLogger(__name__)
 
@@ -90,7 +90,7 @@ def _load_coco(path: Path):
 
 def dataset_manifest(root: str | Path) -> dict:
     """``DATASET/dataset.json``, checked to be ours; UserError naming the folder otherwise."""
-    from datagen.io import load_manifest
+    from funcbin.datagen.io import load_manifest
 
     return load_manifest(root)
 
@@ -233,7 +233,7 @@ class DepthCocoDataset:
 
     def __init__(self, split: Split, channels: str = "depth3", aug: AugConfig | None = None,
                  seed: int = 0, image_ids: list[int] | None = None, repeat: int = 1):
-        from train.encoding import CHANNELS
+        from funcbin.train.encoding import CHANNELS
 
         if channels not in CHANNELS:
             raise UserError(f"data.channels: unknown {channels!r}; choose one of {', '.join(CHANNELS)}")
@@ -272,7 +272,7 @@ class DepthCocoDataset:
     def __getitem__(self, i: int):
         import torch
 
-        from train.encoding import encode
+        from funcbin.train.encoding import encode
 
         image_id = self.ids[i % len(self.ids)]
         depth_m, masks, anns = self.load(image_id)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from funcbin.io import write_json
-from labels import taxonomy
+from funcbin.labels import taxonomy
 
 FAMILY = "connecting_rod"
 

@@ -21,8 +21,8 @@ import numpy as np
 from funcbin.config import from_dict, load_yaml, to_dict
 from funcbin.errors import UserError
 from funcbin.io import atomic_write, write_json, write_text
-from train.data import AugConfig, DepthCocoDataset, collate, open_split
-from train.model import ModelConfig, build_model
+from funcbin.train.data import AugConfig, DepthCocoDataset, collate, open_split
+from funcbin.train.model import ModelConfig, build_model
 
 log = logging.getLogger(__name__)
 
@@ -281,7 +281,7 @@ def _train(cfg, dataset, out, resume, ckpt, device, rank, world, per_rank, train
     from torch.utils.data import DataLoader
     from torch.utils.data.distributed import DistributedSampler
 
-    from train.engine import evaluate, train_one_epoch
+    from funcbin.train.engine import evaluate, train_one_epoch
 
     torch.manual_seed(cfg.seed)
     sampler = DistributedSampler(train_ds, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed)

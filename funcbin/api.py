@@ -1,0 +1,76 @@
+"""The Python API for a robot cell: load the models once, then call per frame.
+
+    from funcbin import Estimator
+    est = Estimator.load("runs/export/model.pt", objects_model="runs/export/objects.pt")
+    result = est("frame.png", "camera_info.yaml", top=5)
+    best = result["candidates"][0]          # G, A, their part, scores (estimator/ docs)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from funcbin.errors import UserError
+
+
+class Estimator:
+    """Function model (+ optional objects model) and estimator config, held between frames."""
+
+    def __init__(self, predictor, objects_predictor, cfg):
+        if cfg.weights.w3 != 0 and objects_predictor is None:
+            raise UserError("weights.w3: the object term needs an objects model; pass objects_model "
+                            "or set weights.w3: 0")
+        if cfg.method == "baseline" and objects_predictor is None:
+            raise UserError("method baseline: needs an objects model (objects_model)")
+        self.predictor, self.objects_predictor, self.cfg = predictor, objects_predictor, cfg
+
+    @classmethod
+    def load(cls, model: str | Path, objects_model: str | Path | None = None,
+             config: str | Path | None = None, device: str = "cpu", **overrides) -> Estimator:
+        """``model``: exported model.pt (or checkpoint); ``config``: estimator YAML (None:
+        defaults, with w3 = 1 when an objects model is given); ``overrides``: top-level keys."""
+        from funcbin import infer
+        from funcbin.estimator.config import load_config
+
+        for p in (model, objects_model):
+            if p is not None and not Path(p).is_file():
+                raise UserError(f"{p}: model file not found; give an exported model.pt")
+        if objects_model is not None and config is None and "weights" not in overrides:
+            overrides["weights"] = {"w3": 1.0}
+        cfg = load_config(config, **overrides)
+        return cls(infer.load(str(model), device=device),
+                   infer.load(str(objects_model), device=device) if objects_model else None, cfg)
+
+    def __call__(self, depth, camera, top: int | None = None, **depth_options) -> dict:
+        """``depth``: a file (``funcbin.frame.read_depth``) or an (H, W) array in metres;
+        ``camera``: a file (``funcbin.frame.read_camera``) or a dict with ``K`` (funcbin
+        convention) and optionally ``T_world_cam``, ``width``, ``height``. Returns the
+        estimate: ``candidates`` ranked best first (at most ``top``), or none and a ``reason``."""
+        from funcbin import frame
+        from funcbin.estimator.estimate import estimate
+        from funcbin.estimator.sources import model_masks, model_objects
+
+        d = frame.read_depth(depth, **depth_options) if isinstance(depth, str | Path) else _metres(depth)
+        cam = frame.read_camera(camera) if isinstance(camera, str | Path) else dict(camera)
+        frame.check_frame(d, cam, str(depth) if isinstance(depth, str | Path) else "depth")
+        cfg = self.cfg
+        masks = model_masks(self.predictor, d, cfg.mask_threshold, cfg.min_score)
+        objects = (model_objects(self.objects_predictor, d, cfg.mask_threshold, cfg.min_score)
+                   if self.objects_predictor is not None else None)
+        res = estimate(d, cam["K"], masks, cfg, cam.get("T_world_cam"), objects=objects, mask_source="model")
+        if top is not None:
+            res["candidates"] = res["candidates"][:top]
+        return res
+
+
+def _metres(depth) -> np.ndarray:
+    d = np.asarray(depth)
+    if d.ndim != 2 or not np.issubdtype(d.dtype, np.floating):
+        raise UserError(f"depth: give an (H, W) float array in metres (got {d.dtype} {d.shape}), or a file")
+    d = np.nan_to_num(d.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    valid = d[d > 0]
+    if valid.size and float(np.median(valid)) > 20.0:
+        raise UserError("depth: values look like millimetres; give metres (divide by 1000)")
+    return d

@@ -1,0 +1,186 @@
+"""A real camera frame: depth as the camera wrote it, and the intrinsics its calibration gave.
+
+Depth files (one channel): 16-bit PNG/TIFF in millimetres (or ``scale_m`` metres a unit),
+32-bit float TIFF or ``.npy`` in metres, or the paper's 8-bit eq. 1 encoding with its
+range declared. Anything that could be read two ways is refused with the fix.
+
+Camera files (YAML or JSON): ROS ``camera_info`` (the calibrator's ``camera_matrix`` /
+``image_width`` or a CameraInfo message's ``k`` / ``width``), OpenCV FileStorage
+(``cv::FileStorage`` YAML or JSON with ``camera_matrix``), or plain ``fx, fy, cx, cy,
+width, height``; optionally ``T_world_cam`` (4 x 4, metres). ROS and OpenCV put pixel
+centres at integer coordinates; funcbin's K puts them at +0.5 (``funcbin.depth``), so
+``cx``, ``cy`` are shifted by half a pixel on reading.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from funcbin.errors import UserError
+
+MAX_METRES = 20.0  # a float depth whose median is beyond this is millimetres, not metres
+ENCODINGS = ("auto", "eq1")
+
+
+def read_depth(path, encoding: str = "auto", scale_m: float = 0.001,
+               u8_range_m: tuple[float, float] | None = None) -> np.ndarray:
+    """A depth file -> (H, W) float32 metres, 0 = no measurement."""
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: depth file not found")
+    if path.suffix.lower() == ".npy":
+        try:
+            arr = np.load(path, allow_pickle=False)
+        except (ValueError, OSError) as e:
+            raise UserError(f"{path}: not a readable .npy array ({e})") from None
+    else:
+        arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if arr is None:
+            raise UserError(f"{path}: not an image OpenCV can read; give a 16-bit PNG/TIFF, a float TIFF or .npy")
+    return depth_from_array(arr, str(path), encoding, scale_m, u8_range_m)
+
+
+def read_depth_bytes(data: bytes, what: str = "upload", encoding: str = "auto", scale_m: float = 0.001,
+                     u8_range_m: tuple[float, float] | None = None) -> np.ndarray:
+    """The bytes of a depth file (PNG, TIFF or .npy, told by their signature) -> metres."""
+    import io
+
+    import cv2
+
+    if data[:6] == b"\x93NUMPY":
+        try:
+            arr = np.load(io.BytesIO(data), allow_pickle=False)
+        except (ValueError, OSError) as e:
+            raise UserError(f"{what}: not a readable .npy array ({e})") from None
+    else:
+        arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+        if arr is None:
+            raise UserError(f"{what}: not a PNG, TIFF or .npy depth file")
+    return depth_from_array(arr, what, encoding, scale_m, u8_range_m)
+
+
+def depth_from_array(arr: np.ndarray, what: str, encoding: str = "auto", scale_m: float = 0.001,
+                     u8_range_m: tuple[float, float] | None = None) -> np.ndarray:
+    """A depth image as stored (its dtype tells the unit) -> (H, W) float32 metres."""
+    from funcbin.depth import decode_u8
+
+    if encoding not in ENCODINGS:
+        raise UserError(f"depth encoding {encoding!r}: choose {' or '.join(ENCODINGS)}")
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[:, :, 0]
+    if arr.ndim != 2:
+        raise UserError(f"{what}: {arr.shape[2] if arr.ndim == 3 else arr.ndim} channels; a depth frame has "
+                        "one (the camera's 16-bit depth, not a colour or colourised picture)")
+    if arr.dtype == np.uint8:
+        if encoding != "eq1" or u8_range_m is None:
+            raise UserError(f"{what}: 8-bit depth is ambiguous; declare the paper's eq. 1 encoding "
+                            "(--depth-encoding eq1 --depth-range PMIN PMAX, 0 = none, 255 = far) or give "
+                            "the camera's 16-bit depth")
+        lo, hi = u8_range_m
+        if not 0 < lo < hi:
+            raise UserError(f"depth range {lo} {hi}: need 0 < PMIN < PMAX (metres)")
+        d = decode_u8(arr, lo, hi).astype(np.float32)
+    elif encoding == "eq1":
+        raise UserError(f"{what}: the eq1 encoding is for 8-bit images; this one is {arr.dtype}")
+    elif arr.dtype in (np.uint16, np.int32, np.int64, np.uint32):
+        if not 0 < scale_m <= 0.01:
+            raise UserError(f"depth scale {scale_m}: metres per unit, e.g. 0.001 (mm) or 0.0001")
+        d = arr.astype(np.float32) * np.float32(scale_m)
+    elif np.issubdtype(arr.dtype, np.floating):
+        d = np.nan_to_num(arr.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        valid = d[d > 0]
+        if valid.size and float(np.median(valid)) > MAX_METRES:
+            raise UserError(f"{what}: float depths of median {float(np.median(valid)):.0f} look like "
+                            "millimetres; float depth is metres (divide by 1000) or save 16-bit millimetres")
+    else:
+        raise UserError(f"{what}: pixel type {arr.dtype} is no depth encoding funcbin reads")
+    d[~(d > 0)] = 0.0
+    if not (d > 0).any():
+        raise UserError(f"{what}: no pixel has a depth measurement; check the camera's output")
+    return d
+
+
+def _matrix(v, path, key) -> np.ndarray:
+    if isinstance(v, dict):  # {rows, cols, data}
+        v = v.get("data")
+    a = np.asarray(v, dtype=np.float64) if v is not None else np.zeros(0)
+    if a.size != 9:
+        raise UserError(f"{path}: {key} must hold 9 numbers (a 3 x 3 matrix), got {a.size}")
+    return a.reshape(3, 3)
+
+
+def _load_mapping(path: Path) -> dict:
+    import cv2
+
+    text = path.read_text(encoding="utf-8", errors="replace")
+    if text.lstrip().startswith("%YAML") or '"opencv-matrix"' in text:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        try:
+            out = {}
+            for key in ("camera_matrix", "K", "image_width", "image_height", "T_world_cam"):
+                node = fs.getNode(key)
+                if node.empty():
+                    continue
+                out[key] = node.mat().tolist() if node.isMap() or node.isSeq() else node.real()
+            return out
+        finally:
+            fs.release()
+    if path.suffix.lower() == ".json":
+        try:
+            data = json.loads(text)
+        except ValueError as e:
+            raise UserError(f"{path}: not valid JSON ({e})") from None
+    else:
+        import yaml
+
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            raise UserError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: a camera file is a mapping of keys")
+    return data
+
+
+def read_camera(path) -> dict:
+    """A camera file -> ``{"K" (3, 3) funcbin convention, "width", "height", "T_world_cam"
+    (4, 4) or None}``."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: camera file not found")
+    data = _load_mapping(path)
+    if "camera_matrix" in data or "K" in data or "k" in data:
+        key = next(k for k in ("camera_matrix", "K", "k") if k in data)
+        K = _matrix(data[key], path, key)
+    elif all(k in data for k in ("fx", "fy", "cx", "cy")):
+        K = np.array([[data["fx"], 0.0, data["cx"]], [0.0, data["fy"], data["cy"]], [0.0, 0.0, 1.0]], float)
+    else:
+        raise UserError(f"{path}: no intrinsics; give camera_matrix (ROS/OpenCV calibration), k "
+                        "(CameraInfo) or fx, fy, cx, cy")
+    if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0):
+        raise UserError(f"{path}: fx and fy must be positive numbers")
+    K = K.copy()
+    K[0, 2] += 0.5  # OpenCV/ROS pixel centres at integers -> funcbin's at +0.5
+    K[1, 2] += 0.5
+    w = data.get("image_width", data.get("width"))
+    h = data.get("image_height", data.get("height"))
+    T = data.get("T_world_cam")
+    if T is not None:
+        T = np.asarray(T, dtype=np.float64)
+        if T.shape != (4, 4) or not np.allclose(T[3], [0, 0, 0, 1]):
+            raise UserError(f"{path}: T_world_cam must be a 4 x 4 rigid transform (last row 0 0 0 1)")
+    return {"K": K, "width": None if w is None else int(w), "height": None if h is None else int(h),
+            "T_world_cam": T}
+
+
+def check_frame(depth_m: np.ndarray, camera: dict, what: str = "depth") -> None:
+    """A frame whose size disagrees with its camera's is refused (wrong file or camera)."""
+    want = (camera.get("height"), camera.get("width"))
+    if None not in want and depth_m.shape != tuple(want):
+        raise UserError(f"{what}: {depth_m.shape[1]} x {depth_m.shape[0]} px, but the camera file says "
+                        f"{want[1]} x {want[0]}; give the camera's own intrinsics (or its size)")
