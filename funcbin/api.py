@@ -66,11 +66,9 @@ class Estimator:
 
 
 def _metres(depth) -> np.ndarray:
+    from funcbin.frame import depth_from_array
+
     d = np.asarray(depth)
-    if d.ndim != 2 or not np.issubdtype(d.dtype, np.floating):
-        raise UserError(f"depth: give an (H, W) float array in metres (got {d.dtype} {d.shape}), or a file")
-    d = np.nan_to_num(d.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-    valid = d[d > 0]
-    if valid.size and float(np.median(valid)) > 20.0:
-        raise UserError("depth: values look like millimetres; give metres (divide by 1000)")
-    return d
+    if not np.issubdtype(d.dtype, np.floating):
+        raise UserError(f"depth: give an (H, W) float array in metres (got {d.dtype}), or a file")
+    return depth_from_array(d, "depth")

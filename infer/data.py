@@ -12,49 +12,11 @@ from funcbin.errors import UserError
 
 
 def read_depth(path: str | Path) -> np.ndarray:
-    """A depth image -> (H, W) float32 metres, 0 = no measurement.
+    """A depth image -> (H, W) float32 metres, 0 = no measurement: ``funcbin.frame.read_depth``
+    (16-bit PNG/TIFF or integer ``.npy`` in millimetres, float TIFF/``.npy`` in metres)."""
+    from funcbin.frame import read_depth as read
 
-    ``.png``: uint16 millimetres (the dataset's ``fNN.depth.png``); ``.npy``: float
-    metres or integer millimetres.
-    """
-    from funcbin.depth import mm_to_m, read_depth_png
-
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: no such depth image")
-    if path.suffix.lower() == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (ValueError, OSError) as e:
-            raise UserError(f"{path}: not a readable .npy array ({e})") from None
-        if arr.ndim != 2:
-            raise UserError(f"{path}: expected an (H, W) depth array, got shape {arr.shape}")
-        if np.issubdtype(arr.dtype, np.integer):
-            return mm_to_m(arr)
-        if np.issubdtype(arr.dtype, np.floating):
-            return _float_metres(arr, path)
-        raise UserError(f"{path}: dtype {arr.dtype} is neither float metres nor integer millimetres")
-    return _some_depth(read_depth_png(path, "give a uint16 depth PNG in millimetres or an .npy"), path)
-
-
-# a bin-picking depth camera sees at most a few metres: a float frame whose median valid
-# depth is beyond this is in millimetres, not metres
-MAX_METRES = 20.0
-
-
-def _float_metres(arr: np.ndarray, path: Path) -> np.ndarray:
-    d = np.nan_to_num(arr.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-    valid = d[d > 0]
-    if valid.size and float(np.median(valid)) > MAX_METRES:
-        raise UserError(f"{path}: float depths of median {float(np.median(valid)):.0f} look like millimetres; "
-                        "a float .npy holds metres (divide by 1000) or save integer millimetres")
-    return _some_depth(d, path)
-
-
-def _some_depth(d: np.ndarray, path: Path) -> np.ndarray:
-    if not (d > 0).any():
-        raise UserError(f"{path}: no pixel has a depth measurement (all 0 or NaN); check the camera's output")
-    return d
+    return read(path)
 
 
 def check_size(depth: np.ndarray, image: dict, path) -> np.ndarray:
