@@ -305,3 +305,39 @@ def _alive(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"
+
+
+def test_a_wrong_pairing_fails_as_the_pairing_says(small_config, monkeypatch):
+    """The estimate pairs one part's grasp with another part's hole (what a mask spanning
+    two parts does to the function method): the robot carries the wrong A over the shaft,
+    misses it, and the table puts the failure at the estimation stage."""
+    import importlib
+
+    import numpy as np
+
+    from funcbin.assembly import report, run
+    from funcbin.assembly.config import load_trials_config
+
+    est_mod = importlib.import_module("funcbin.estimator.estimate")  # the package re-exports the function
+
+    real = est_mod.estimate
+    seen = {}
+
+    def wrong_pair(depth, *a, **k):
+        res = real(depth, *a, **k)
+        cands = res["candidates"]
+        other = next((c for c in cands[1:] if c["part_id"] != cands[0]["part_id"]), None)
+        assert other is not None, "the pile needs candidates on two parts"
+        seen["pair"] = (cands[0]["part_id"], other["part_id"])
+        seen["a_gap_m"] = float(np.linalg.norm(np.subtract(cands[0]["A"]["position_world"],
+                                                           other["A"]["position_world"])))
+        return dict(res, candidates=[dict(cands[0], A=other["A"])])
+
+    monkeypatch.setattr(est_mod, "estimate", wrong_pair)
+    cfg = load_trials_config(small_config)
+    cfg.methods, cfg.retries, cfg.second_look = ["fc"], 0, False
+    (row,), _ = run.run_job(cfg, run.Source(), run.Job("rod_A", 0, 0, False))
+    assert seen["a_gap_m"] > 0.02  # the two holes are centimetres apart
+    assert not row["success"] and row["grasped_part"] == seen["pair"][0]
+    assert row["reason"] in ("missed_shaft", "wrong_hole") and float(row["a_est_mm"]) > 20.0, row
+    assert report.stage(row) == "estimation"
