@@ -240,7 +240,7 @@ def server(tiny_dataset):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    srv = uvicorn.Server(uvicorn.Config(make_app(est, cam, max_bytes=1 << 20), host="127.0.0.1", port=port,
+    srv = uvicorn.Server(uvicorn.Config(make_app(est, cam, max_bytes=64 << 10), host="127.0.0.1", port=port,
                                         log_level="warning"))
     t = threading.Thread(target=srv.run, daemon=True)
     t.start()
@@ -293,5 +293,7 @@ def test_the_service_refuses_a_bad_or_oversized_upload_with_the_cli_message(serv
     assert status == 400 and "3 channels; a depth frame has one" in body["error"]
     status, body = _post(url + "/estimate", b"not an image")
     assert status == 400 and "not a PNG, TIFF or .npy" in body["error"]
-    status, _ = _post(url + "/estimate", b"\0" * (2 << 20))
+    # over the 64 KiB limit the fixture sets; small enough that the loopback socket takes the
+    # whole body before the server answers (a bigger one races the early 413: broken pipe)
+    status, _ = _post(url + "/estimate", b"\0" * (100 << 10))
     assert status == 413
