@@ -138,3 +138,24 @@ def test_model_and_show_sizes_are_checked(tmp_path, capsys):
     part = __import__("funcbin.paths", fromlist=["x"]).BUILTIN_PARTS / "rod_A.ply"
     assert main(["parts", "show", str(part), "--size", "0", "--out", str(tmp_path / "p.png")]) == 2
     assert "--size 0" in capsys.readouterr().err
+
+
+def test_shipped_configs_resolve_from_any_working_directory(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from funcbin.assembly.config import load_trials_config
+    from funcbin.datagen.config import load_config, resolve_part_path
+    from funcbin.paths import cache_dir, parts_dir
+
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("FUNCBIN_CACHE_ROOT", raising=False)
+    for name in ("default", "paper"):
+        t = load_trials_config(root / "configs" / "trials" / f"{name}.yaml")
+        assert all((parts_dir(t.parts_dir) / f"{rod}.ply").is_file() for rod in t.rods)
+        assert not str(cache_dir(t.cache_dir)).startswith(str(tmp_path))
+    for name in ("default", "paper"):
+        d = load_config(root / "configs" / "datasets" / f"{name}.yaml")
+        assert all(resolve_part_path(p).is_file() for p in d.parts)
+        assert cache_dir(d.physics.cache_dir) == Path.home() / d.physics.cache_dir
+    assert not any(tmp_path.iterdir())  # nothing was written into the working directory
