@@ -263,7 +263,7 @@ def rate_plot(rows: list[dict], rods: list[str], methods: list[str], path) -> bo
     ax.set_xticks(np.arange(len(rods)), [_label(x) for x in rods])
     ax.set_ylim(0, 105)
     ax.set_ylabel("success at the 1st attempt (%)")
-    ax.legend(fontsize=7, ncol=len(ms) + 1, loc="lower center")
+    ax.legend(fontsize=7, ncol=len(ms) + 1, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     fig.tight_layout()
     atomic_write(path, lambda p: fig.savefig(p))
     plt.close(fig)
