@@ -18,6 +18,14 @@ from funcbin.io import atomic_write, write_json, write_text
 log = logging.getLogger(__name__)
 
 
+def _joint(model: str) -> bool:
+    """``model`` gives whole-part masks itself (``task: joint``)."""
+    from funcbin import infer
+    from funcbin.estimator.sources import joint
+
+    return joint(infer.load(model))
+
+
 def trials(config: str | Path | None, out: str | Path, model: str | None = None,
            objects_model: str | None = None, dataset: str | Path | None = None,
            workers: int | None = None, trials_per_rod: int | None = None,
@@ -32,7 +40,7 @@ def trials(config: str | Path | None, out: str | Path, model: str | None = None,
     if model is not None and not Path(model).is_file():
         raise UserError(f"{model}: model file not found (--model takes a model.pt or checkpoint)")
     source = Source("oracle" if model is None else "model", model, objects_model)
-    if model is not None and objects_model is None:
+    if model is not None and objects_model is None and not _joint(model):
         need = [m for m in cfg.methods if m in ("baseline", "fc_or", "or")]
         if need:
             log.warning("no --objects-model: methods %s need object masks and are skipped", ", ".join(need))

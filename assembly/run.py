@@ -263,8 +263,11 @@ def _masks_of(cfg: TrialsConfig, source: Source, maps: dict, part):
         return oracle_masks(maps, part)
     first = _estimator_cfg(cfg, next((m for m in cfg.methods if m != "gt"), "fc"))
     depth = maps["depth_m"]
-    return (model_masks(_predictor(source.model), depth, first),
-            model_objects(_predictor(source.objects_model), depth, first) if source.objects_model else None)
+    from funcbin.estimator.sources import objects_source
+
+    pred = _predictor(source.model)
+    opred = objects_source(pred, _predictor(source.objects_model) if source.objects_model else None)
+    return model_masks(pred, depth, first), (model_objects(opred, depth, first) if opred is not None else None)
 
 
 def _untried(candidates: list[dict], tried: list[np.ndarray], radius_m: float = 0.02) -> dict | None:

@@ -24,7 +24,7 @@ log = logging.getLogger(__name__)
 @dataclass
 class MaskSource:
     """``oracle`` (dataset ground truth) or ``model`` (a bundle; ``objects_model``
-    optional, for object_recog and the baseline)."""
+    optional, for object_recog and the baseline: a joint model gives both itself)."""
 
     kind: str
     dataset: Path
@@ -48,11 +48,8 @@ class MaskSource:
                 self._opred = infer.load(self.objects_model)
         depth = frame["depth_m"]
         masks = sources.model_masks(self._pred, depth, cfg.mask_threshold, cfg.min_score)
-        objects = (
-            sources.model_objects(self._opred, depth, cfg.mask_threshold, cfg.min_score)
-            if self._opred is not None
-            else None
-        )
+        opred = sources.objects_source(self._pred, self._opred)
+        objects = sources.model_objects(opred, depth, cfg.mask_threshold, cfg.min_score) if opred is not None else None
         return masks, objects
 
 

@@ -168,13 +168,52 @@ def _threshold(predictor, mask_threshold: float | None) -> float:
     return float(getattr(predictor, "mask_threshold", 0.5) if mask_threshold is None else mask_threshold)
 
 
+def _is_object(c: dict) -> bool:
+    from funcbin.labels.taxonomy import is_object
+
+    return is_object(c)
+
+
+def joint(predictor) -> bool:
+    """A joint model (``task: joint``): function regions and whole parts from one network."""
+    cats = _categories_of(predictor)
+    return any(_is_object(c) for c in cats) and not all(_is_object(c) for c in cats)
+
+
+def objects_source(predictor, objects_predictor):
+    """Where whole-part masks come from: the objects model, else a joint function model, else None."""
+    if objects_predictor is not None:
+        return objects_predictor
+    return predictor if predictor is not None and joint(predictor) else None
+
+
+def _detect(predictor, depth_m: np.ndarray, min_score: float) -> dict:
+    """``predictor(depth_m)``, run once for a joint model's two readers (functions, objects):
+    the last frame's detections are kept on the predictor, keyed by the frame's bytes."""
+    import hashlib
+
+    depth_m = np.ascontiguousarray(depth_m)
+    key = (depth_m.shape, str(depth_m.dtype), hashlib.blake2b(depth_m.tobytes(), digest_size=16).digest(),
+           float(min_score))
+    last = getattr(predictor, "_funcbin_last", None)
+    if last is not None and last[0] == key:
+        return last[1]
+    det = predictor(depth_m, score_threshold=min_score)  # no masks pasted for the rest
+    try:
+        predictor._funcbin_last = (key, det)
+    except AttributeError:  # a predictor that takes no attributes: no reuse
+        pass
+    return det
+
+
 def model_masks(predictor, depth_m: np.ndarray, mask_threshold: float | None, min_score: float) -> list[dict]:
     """Function masks of a model (``infer.load``): detections -> estimator mask dicts.
 
     Categories are the bundle's (model.json); the function and region class of a
     category come from its name in the taxonomy when the bundle does not give them.
+    A joint model's whole-part detections are left to ``model_objects``.
     """
-    det = predictor(depth_m, score_threshold=min_score)  # no masks pasted for the rest
+    det = _detect(predictor, depth_m, min_score)
     thr = _threshold(predictor, mask_threshold)
     table = category_table()
     cats = {int(c["id"]): c for c in _categories_of(predictor)}
@@ -185,6 +224,8 @@ def model_masks(predictor, depth_m: np.ndarray, mask_threshold: float | None, mi
         c = cats.get(int(lab))
         if c is None:
             raise UserError(f"model: label {int(lab)} is not among its categories {sorted(cats)}")
+        if _is_object(c):
+            continue
         fn, cls = table.get(c["name"], (c.get("function"), c.get("region_class")))
         out.append(
             {
@@ -200,11 +241,13 @@ def model_masks(predictor, depth_m: np.ndarray, mask_threshold: float | None, mi
 
 
 def model_objects(predictor, depth_m: np.ndarray, mask_threshold: float | None, min_score: float) -> list[dict]:
-    """Object (whole part) masks of an objects model."""
-    det = predictor(depth_m, score_threshold=min_score)
+    """Object (whole part) masks of an objects model, or of a joint model's whole-part categories."""
+    det = _detect(predictor, depth_m, min_score)
     thr = _threshold(predictor, mask_threshold)
+    cats = {int(c["id"]): c for c in _categories_of(predictor)}
+    mixed = joint(predictor)
     return [
         {"mask": np.asarray(m) >= thr, "score": float(s), "part_id": None}
-        for s, m in zip(det["scores"], det["masks"], strict=True)
-        if float(s) >= min_score
+        for lab, s, m in zip(det["labels"], det["scores"], det["masks"], strict=True)
+        if float(s) >= min_score and (not mixed or _is_object(cats.get(int(lab), {})))
     ]

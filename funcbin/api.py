@@ -19,29 +19,33 @@ class Estimator:
     """Function model (+ optional objects model) and estimator config, held between frames."""
 
     def __init__(self, predictor, objects_predictor, cfg):
+        from funcbin.estimator.sources import objects_source
+
+        objects_predictor = objects_source(predictor, objects_predictor)  # a joint model: itself
         if cfg.weights.w3 != 0 and objects_predictor is None:
-            raise UserError("weights.w3: the object term needs an objects model; pass objects_model "
-                            "or set weights.w3: 0")
+            raise UserError("weights.w3: the object term needs an objects model; pass objects_model, "
+                            "a joint model, or set weights.w3: 0")
         if cfg.method == "baseline" and objects_predictor is None:
-            raise UserError("method baseline: needs an objects model (objects_model)")
+            raise UserError("method baseline: needs an objects model (objects_model) or a joint model")
         self.predictor, self.objects_predictor, self.cfg = predictor, objects_predictor, cfg
 
     @classmethod
     def load(cls, model: str | Path, objects_model: str | Path | None = None,
              config: str | Path | None = None, device: str = "cpu", **overrides) -> Estimator:
         """``model``: exported model.pt (or checkpoint); ``config``: estimator YAML (None:
-        defaults, with w3 = 1 when an objects model is given); ``overrides``: top-level keys."""
+        defaults, with w3 = 1 when an objects model or a joint model gives whole parts); ``overrides``: top-level keys."""
         from funcbin import infer
         from funcbin.estimator.config import load_config
+        from funcbin.estimator.sources import joint
 
         for p in (model, objects_model):
             if p is not None and not Path(p).is_file():
                 raise UserError(f"{p}: model file not found; give an exported model.pt")
-        if objects_model is not None and config is None and "weights" not in overrides:
+        pred = infer.load(str(model), device=device)
+        opred = infer.load(str(objects_model), device=device) if objects_model else None
+        if (opred is not None or joint(pred)) and config is None and "weights" not in overrides:
             overrides["weights"] = {"w3": 1.0}
-        cfg = load_config(config, **overrides)
-        return cls(infer.load(str(model), device=device),
-                   infer.load(str(objects_model), device=device) if objects_model else None, cfg)
+        return cls(pred, opred, load_config(config, **overrides))
 
     def __call__(self, depth, camera, top: int | None = None, **depth_options) -> dict:
         """``depth``: a file (``funcbin.frame.read_depth``) or an (H, W) array in metres;

@@ -23,3 +23,22 @@ def check(data: dict, path) -> dict:
                 raise UserError(f"{path}: {what}[{i}] has no {missing[0]!r}; a COCO {what[:-1]} needs "
                                 f"{', '.join(keys)} (regenerate the dataset)")
     return data
+
+
+def merge_joint(functions: dict, objects: dict, categories: list[dict], path) -> dict:
+    """One COCO dict for a joint model: the function annotations and the whole-part ones of
+    the same images, object category ids moved to theirs in ``categories`` (kind "object")."""
+    fn_ids = sorted(int(im["id"]) for im in functions["images"])
+    if fn_ids != sorted(int(im["id"]) for im in objects["images"]):
+        raise UserError(f"{path}: the functions and objects files list different images; regenerate the dataset")
+    by_name = {c["name"]: c["id"] for c in categories if c.get("kind") == "object"}
+    move = {}
+    for c in objects["categories"]:
+        if c["name"] not in by_name:
+            raise UserError(f"{path}: object category {c['name']!r} is not among the joint categories")
+        move[int(c["id"])] = by_name[c["name"]]
+    first = 1 + max((int(a["id"]) for a in functions["annotations"]), default=0)
+    anns = list(functions["annotations"]) + [
+        dict(a, id=first + i, category_id=move[int(a["category_id"])]) for i, a in enumerate(objects["annotations"])
+    ]
+    return dict(functions, annotations=anns, categories=[dict(c) for c in categories])

@@ -18,10 +18,10 @@ def meta_of(ckpt: dict, path: str | Path) -> dict:
 
     family = str(ckpt["family"])
     task = ckpt.get("task", "functions")
-    if task == "functions":
+    if task in ("functions", "joint"):
         if family not in taxonomy.FAMILIES:
             raise UserError(f"{path}: family {family!r} is not in labels.taxonomy; known: {', '.join(taxonomy.FAMILIES)}")
-        cats = taxonomy.categories(family)
+        cats = taxonomy.categories(family) if task == "functions" else taxonomy.joint_categories(family)
     elif task == "objects":  # whole-part model: family "connecting_rod" or "connecting_rod+bolt"
         names = family.split("+")
         unknown = [n for n in names if n not in taxonomy.FAMILIES]
@@ -29,7 +29,7 @@ def meta_of(ckpt: dict, path: str | Path) -> dict:
             raise UserError(f"{path}: object families {unknown} are not in labels.taxonomy; known: {', '.join(taxonomy.FAMILIES)}")
         cats = taxonomy.object_categories(names)
     else:
-        raise UserError(f"{path}: task {task!r} is neither 'functions' nor 'objects'")
+        raise UserError(f"{path}: task {task!r} is none of 'functions', 'objects', 'joint'")
     saved = ckpt.get("categories")
     if saved and [(c.get("id"), c.get("name")) for c in saved] != [(c["id"], c["name"]) for c in cats]:
         raise UserError(

@@ -88,12 +88,18 @@ def _imwrite(cv2, path: Path, img) -> None:
 def evaluate_split(predictor, dataset: str | Path, split: str = "test", score_threshold: float = 0.0,
                    limit: int | None = None) -> dict:
     """COCOeval segm + bbox AP of ``predictor`` on a dataset split: functions_{split}.json,
-    or objects_{split}.json for a whole-part model (model.json task "objects")."""
+    objects_{split}.json for a whole-part model (model.json task "objects"), both for a joint one."""
     from funcbin.infer.data import check_size, load_coco, read_depth, split_file
     from funcbin.infer.results import check_categories, coco_eval, to_coco
 
-    gt_path = split_file(dataset, split, predictor.meta.get("task", "functions"))
+    task = predictor.meta.get("task", "functions")
+    gt_path = split_file(dataset, split, "functions" if task == "joint" else task)
     gt = load_coco(gt_path)
+    if task == "joint":  # its function regions and its whole parts, scored together
+        from funcbin.coco import merge_joint
+
+        obj_path = split_file(dataset, split, "objects")
+        gt = merge_joint(gt, load_coco(obj_path), predictor.categories, obj_path)
     check_categories(predictor.categories, gt["categories"], gt_path)
     images = gt["images"][:limit] if limit else gt["images"]
     if not images:

@@ -109,6 +109,19 @@ def object_categories(families: list[str]) -> list[dict]:
     return [{"id": i + 1, "name": f, "supercategory": "part"} for i, f in enumerate(families)]
 
 
+def joint_categories(family: str, object_families: list[str] | None = None) -> list[dict]:
+    """Categories of a joint model (``task: joint``): the family's function categories, then
+    one whole-part category per object family (``kind: "object"``), numbered after them."""
+    cats = [dict(c) for c in categories(family)]
+    n = len(cats)
+    return cats + [dict(c, id=n + c["id"], kind="object") for c in object_categories(object_families or [family])]
+
+
+def is_object(category: dict) -> bool:
+    """A whole-part category (of an objects or a joint model), not a function region."""
+    return category.get("kind") == "object" or category.get("supercategory") == "part"
+
+
 def num_classes(family: str) -> int:
     """Mask R-CNN ``num_classes`` for a family: its categories plus background."""
     return len(categories(family)) + 1

@@ -72,6 +72,67 @@ def test_estimate_eval_runs_w3_and_the_baseline_on_model_masks(models, tiny_data
         assert r["metrics"] is not None or ("needs object masks" not in r["error"] and r["error"]), r
 
 
+@pytest.fixture(scope="module")
+def joint_model(tiny_dataset, tmp_path_factory):
+    d = tmp_path_factory.mktemp("joint")
+    _train(tiny_dataset, d / "joint", "joint")
+    assert main(["export", "--checkpoint", str(d / "joint" / "last.pt"), "--out", str(d / "joint.pt"),
+                 "--dataset", str(tiny_dataset), "--samples", "1"]) == 0
+    return d / "joint.pt"
+
+
+def test_a_joint_model_gives_function_and_whole_part_masks_from_one_pass(joint_model, tiny_dataset):
+    from funcbin import infer
+    from funcbin.datagen.io import load_frame
+    from funcbin.estimator.sources import joint, model_masks, model_objects, objects_source
+    from funcbin.labels import taxonomy
+
+    meta = json.loads(joint_model.with_suffix(".json").read_text())
+    assert meta["task"] == "joint"
+    assert meta["categories"] == taxonomy.joint_categories("connecting_rod")
+    assert [c["name"] for c in meta["categories"]][-1] == "connecting_rod"
+    pred = infer.load(str(joint_model))
+    assert joint(pred) and objects_source(pred, None) is pred
+
+    calls = []
+
+    class Counting:  # the loaded model, counting its forward passes
+        categories, mask_threshold = pred.categories, pred.mask_threshold
+
+        def __call__(self, depth, score_threshold=0.0):
+            calls.append(1)
+            return pred(depth, score_threshold=score_threshold)
+
+    fr = load_frame(tiny_dataset, 0, 0)
+    c = Counting()
+    raw = pred(fr["depth_m"], score_threshold=0.05)
+    fn, ob = model_masks(c, fr["depth_m"], None, 0.05), model_objects(c, fr["depth_m"], None, 0.05)
+    assert len(calls) == 1, "the functions and the objects of one frame took two passes"
+    # every detection goes to exactly one reader, by its category's kind
+    n_obj = sum(int(lab) == 6 for lab in raw["labels"])
+    assert len(ob) == n_obj and len(fn) == len(raw["labels"]) - n_obj
+    assert all(m["category"] != "connecting_rod" for m in fn)
+
+
+def test_estimate_eval_with_a_joint_model_alone_runs_w3_and_the_baseline(joint_model, tiny_dataset, tmp_path):
+    cfg = tmp_path / "e.yaml"
+    cfg.write_text("weights: {w3: 1.0}\nmin_score: 0.05\n")
+    rc = main(["estimate-eval", "--model", str(joint_model), "--dataset", str(tiny_dataset),
+               "--split", "train", "--limit", "2", "--config", str(cfg), "--out", str(tmp_path / "ev")])
+    assert rc == 0
+    rows = json.loads((tmp_path / "ev.json").read_text())["rows"]
+    for r in rows["baseline"] + rows["function"]:
+        assert r["metrics"] is not None or ("needs object masks" not in r["error"] and r["error"]), r
+    # its COCO evaluation scores both kinds of category against both annotation files
+    assert main(["evaluate", "--model", str(joint_model), "--dataset", str(tiny_dataset), "--split", "train",
+                 "--json", str(tmp_path / "coco.json")]) == 0
+    per_cat = json.loads((tmp_path / "coco.json").read_text())["segm"]["per_category"]
+    gt = {n: json.loads((tiny_dataset / f"annotations/{t}_train.json").read_text())["annotations"]
+          for n, t in (("connecting_rod", "objects"), ("grasping", "functions"))}
+    assert per_cat["connecting_rod"]["gt"] == len(gt["connecting_rod"])
+    assert per_cat["grasping"]["gt"] == sum(a["category_id"] == 1 and not a.get("iscrowd") for a in gt["grasping"])
+
+
 # ------------------------------------------------------------------ a real camera frame
 
 

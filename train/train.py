@@ -31,7 +31,7 @@ CHECKPOINT_FORMAT = "funcbin-checkpoint/1"
 
 @dataclass
 class DataConfig:
-    task: str = "functions"  # functions | objects (whole parts, for the estimator's object term)
+    task: str = "functions"  # functions | objects (whole parts, the estimator's object term) | joint (both)
     train_split: str = "train"
     val_split: str = "val"
     channels: str = "depth3"  # depth3 | normals
@@ -42,8 +42,8 @@ class DataConfig:
     aug: AugConfig = field(default_factory=AugConfig)
 
     def __post_init__(self) -> None:
-        if self.task not in ("functions", "objects"):
-            raise ValueError(f"data.task: unknown {self.task!r}; choose functions or objects")
+        if self.task not in ("functions", "objects", "joint"):
+            raise ValueError(f"data.task: unknown {self.task!r}; choose functions, objects or joint")
         if self.batch_size < 1 or self.workers < 0 or self.max_val_images < 0 or self.repeat < 1:
             raise ValueError("data.batch_size: must be >= 1 (and workers, max_val_images >= 0)")
 
