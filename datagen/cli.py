@@ -13,7 +13,7 @@ def register(subparsers) -> None:
         "dataset",
         help="generate a bin-scene depth dataset (or: merge, preview, audit)",
         description="funcbin dataset --config C --out D [--scenes N] [--workers W] [--shard K/N] [--resume]; "
-                    "or funcbin dataset merge|preview|audit ...",
+                    "or funcbin dataset merge|preview|export|audit ...",
     )
     p.add_argument("--config", default=None, help="dataset YAML (default: built-in defaults)")
     p.add_argument("--out", default=None, help="output folder")
@@ -38,6 +38,13 @@ def register(subparsers) -> None:
     v.add_argument("--out", dest="preview_out", default=None, help="folder (default: D/preview)")
     v.add_argument("-n", type=int, default=8, help="frames (default 8)")
     v.set_defaults(func=_preview, outputs=[("preview_out", "dir")], lock=None)
+
+    e = sub.add_parser("export", help="write a dataset in a stock tool's layout: coco, yolo (segmentation), bop")
+    e.add_argument("dataset", metavar="D")
+    e.add_argument("--format", dest="export_format", required=True, choices=("coco", "yolo", "bop"))
+    e.add_argument("--out", dest="export_out", required=True, help="new folder (must not exist or be empty)")
+    e.add_argument("--no-progress", action="store_true", help="no progress bar")
+    e.set_defaults(func=_export, outputs=[("export_out", "dir")], lock="export_out")
 
     a = sub.add_parser("audit", help="re-check every scene: floor, bin, interpenetration, re-draw rate")
     a.add_argument("dataset", metavar="D")
@@ -99,6 +106,13 @@ def _preview(args) -> int:
     out = args.preview_out or str(Path(args.dataset) / "preview")
     for p in write_previews(args.dataset, out, args.n):
         print(p)
+    return 0
+
+
+def _export(args) -> int:
+    from funcbin.datagen.export import export
+
+    print(export(args.dataset, args.export_format, args.export_out, progress=not args.no_progress))
     return 0
 
 

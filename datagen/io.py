@@ -73,6 +73,20 @@ def load_frame(dataset_dir: str | Path, scene: int, frame: int) -> dict:
     return out
 
 
+def resolve_part_file(label: str, dataset_dir: str | Path) -> Path | None:
+    """A part file as scene.json / dataset.json name it (``labels/parts/rod_A.ply`` for a
+    built-in, else the path as resolved when the dataset was made): the file, or None."""
+    from funcbin import labels
+
+    if not label:
+        return None
+    here = Path(labels.__file__).resolve().parent.parent
+    for p in (Path(label), Path(dataset_dir) / label, here / label):
+        if p.is_file():
+            return p
+    return None
+
+
 def load_manifest(dataset_dir: str | Path) -> dict:
     """``DATASET/dataset.json``, checked to be a funcbin dataset: the one manifest reader.
 

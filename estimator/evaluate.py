@@ -31,21 +31,21 @@ log = logging.getLogger(__name__)
 def _part_info(scene_json: dict, dataset: Path) -> tuple[str | None, dict[str, float], str | None]:
     """(family, {hole region name: bore length m}, assembly region name) of the scene's
     part, from its labels (``meta["assembly_region"]`` names the hole to assemble)."""
+    from funcbin.datagen.io import resolve_part_file
     from funcbin.errors import UserError
 
     name = scene_json.get("part_file") or ""
-    here = Path(__file__).resolve().parent.parent
-    for p in (Path(name), dataset / name, here / name):
-        if name and p.is_file():
-            try:
-                from funcbin.labels import load_part
+    p = resolve_part_file(name, dataset)
+    if p is not None:
+        try:
+            from funcbin.labels import load_part
 
-                part = load_part(p)
-            except (UserError, OSError) as e:
-                log.warning("%s: cannot read the part (%s); A is compared at mid-bore", p, e)
-                return None, {}, None
-            depths = {r.name: float(r.hole.depth_m) for r in part.regions if r.hole is not None}
-            return part.family, depths, part.meta.get("assembly_region")
+            part = load_part(p)
+        except (UserError, OSError) as e:
+            log.warning("%s: cannot read the part (%s); A is compared at mid-bore", p, e)
+            return None, {}, None
+        depths = {r.name: float(r.hole.depth_m) for r in part.regions if r.hole is not None}
+        return part.family, depths, part.meta.get("assembly_region")
     log.warning("%s: part file not found; A is compared at mid-bore", name or "scene.json part_file")
     return None, {}, None
 
