@@ -193,3 +193,8 @@ def long_axis(points: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, float
     if axis[0] < -1e-9 or (abs(axis[0]) <= 1e-9 and axis[1] < 0):
         axis = -axis
     return axis, float(vals[1] / max(vals[0], 1e-18))
+
+
+def rounded(x, nd: int = 6) -> list[float]:
+    """``x`` flattened to a list of floats rounded to ``nd`` places (what the JSON holds)."""
+    return [round(float(v), nd) for v in np.asarray(x, dtype=np.float64).ravel()]

@@ -353,7 +353,7 @@ def test_bolt_without_action_assist_takes_its_action_mask_directly():
 
 def test_path_hits_flags_gripper_points_inside_matter_and_outside_the_bin():
     from funcbin.estimator.config import EstimatorConfig
-    from funcbin.estimator.estimate import gripper_points, path_hits
+    from funcbin.estimator.grasp import gripper_points, path_hits
 
     K = np.array([[580.0, 0, 320], [0, 580.0, 240], [0, 0, 1]])
     depth = np.full((480, 640), 0.70)  # a flat floor 0.70 m from the camera
@@ -393,7 +393,7 @@ def test_path_hits_flags_gripper_points_inside_matter_and_outside_the_bin():
 
 
 def test_squaring_turn_is_the_angle_the_pads_turn_an_oblique_bar():
-    from funcbin.estimator.estimate import squaring_turn
+    from funcbin.estimator.grasp import squaring_turn
 
     down, across = np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])  # bar along x
     for deg in (0.0, 15.0, -30.0, 80.0):
@@ -458,7 +458,7 @@ def test_rank_puts_grasps_on_covered_parts_and_open_rings_after_the_rest_but_bef
 
 
 def test_covered_fraction_sees_a_neighbour_lying_over_the_part():
-    from funcbin.estimator.estimate import covered_fraction
+    from funcbin.estimator.grasp import covered_fraction
 
     cfg = EstimatorConfig()
     depth = np.full((120, 160), 0.75, np.float32)  # the bin floor
@@ -493,7 +493,7 @@ def test_a_failed_grasp_is_not_found_again_where_the_robot_is_told_to_avoid():
 
 
 def test_a_grasp_blocked_by_the_bin_wall_is_approached_tilted_about_the_jaw_axis():
-    from funcbin.estimator.estimate import gripper_points, path_hits
+    from funcbin.estimator.grasp import gripper_points, path_hits
 
     rod = S.FlatRod(centre_xy=(-0.05, 0.01), yaw_rad=0.0, z_top_m=0.785)  # bar along x
     depth, inst, lab, hole_of, hole_cls = S.render_rods([rod], K)
