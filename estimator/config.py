@@ -74,7 +74,8 @@ class Graspability:
     obliquely, turning the part in the grip), the map computed at that angle only and
     the ``orientations`` searched only when it collides everywhere; regions whose
     in-plane variance ratio is below ``min_elongation`` have no long axis and get the
-    search.
+    search; ``border``: what lies outside the image where the fingers would reach
+    (``blocked``: a wall, no grasp reaches out of the picture; ``free``: nothing).
     """
 
     orientations: int = 8
@@ -84,8 +85,11 @@ class Graspability:
     min_contact_fraction: float = 0.1
     across_long_axis: bool = True
     min_elongation: float = 2.0
+    border: str = "blocked"  # outside the image: blocked (no finger goes there) | free
 
     def __post_init__(self):
+        if self.border not in ("blocked", "free"):
+            raise ValueError(f"graspability.border: {self.border!r}; choose blocked or free")
         if self.min_elongation < 1:
             raise ValueError("graspability.min_elongation: must be >= 1 (a variance ratio)")
         if self.orientations < 1:

@@ -19,7 +19,10 @@ when some tip depth d satisfies
   footprint: d <= z_f = min depth over both footprints;
 - the tips go no deeper than ``insertion_depth_m`` below z_c: d = min(z_f, z_c + ins).
 
-Pixels without a measurement (depth 0) collide with nothing. For each orientation the
+Pixels without a measurement (depth 0) collide with nothing; outside the image is
+``cfg.border``: ``blocked`` (default: nothing is known there, so no finger may go there)
+or ``free``. :func:`graspability_peaks` gives the best N grasps of one region from one
+computation of the maps (non-maximum suppression). For each orientation the
 region of interest (the region's bounding box plus the gripper's reach) is rotated
 and scaled (one ``warpAffine``) so that the closing direction is the x axis and the
 opening spans ``opening_px`` pixels; the templates are then axis-aligned boxes cut to
@@ -40,7 +43,8 @@ import numpy as np
 from funcbin.estimator.config import Graspability as GraspabilityConfig
 from funcbin.estimator.config import Gripper
 
-FREE_DEPTH_M = 1.0e3  # stands for "no surface" (no measurement, outside the image)
+FREE_DEPTH_M = 1.0e3  # stands for "no surface" (no measurement; outside the image with border: free)
+BLOCKED_DEPTH_M = 1.0e-3  # a surface at the camera: outside the image with border: blocked
 
 
 @dataclass
@@ -129,9 +133,79 @@ def graspability(
     position is graspable there are the ``cfg.orientations`` angles searched (the
     peak's ``fallback`` is then True). Returns None when no position is graspable.
     """
+    peaks = graspability_peaks(depth_m, K, region_mask, gripper, cfg, 1, bbox=bbox, jaw_angle_rad=jaw_angle_rad)
+    return peaks[0] if peaks else None
+
+
+def graspability_peaks(
+    depth_m: np.ndarray,
+    K: np.ndarray,
+    region_mask: np.ndarray,
+    gripper: Gripper,
+    cfg: GraspabilityConfig,
+    top: int = 5,
+    nms_m: float | None = None,
+    bbox: tuple[int, int, int, int] | None = None,
+    jaw_angle_rad: float | None = None,
+) -> list[GraspPeak]:
+    """Up to ``top`` grasps on ``region_mask``, best first, from one computation of the maps:
+    after each peak, every position within ``nms_m`` (default: half the opening) of it is
+    taken out (non-maximum suppression). The first is :func:`graspability`'s peak."""
+    _check(depth_m, K, region_mask, top)
+    got = _setup(np.asarray(depth_m, dtype=np.float32), np.asarray(K, np.float64), region_mask, gripper, cfg, bbox)
+    if got is None:
+        return []
+    ctx, args = got
+    maps, fallback = [], False
+    if jaw_angle_rad is not None:
+        # the preferred jaw angle first; the others only when it collides everywhere
+        maps = _angle_maps([float(jaw_angle_rad) % math.pi], *args)
+        if _pick(maps, ctx) is None:
+            maps, fallback = [], True
+    if not maps:
+        maps = _angle_maps([math.pi * j / cfg.orientations for j in range(cfg.orientations)], *args)
+    radius_px = (0.5 * gripper.opening_m if nms_m is None else float(nms_m)) * ctx["px_per_m"]
+    out: list[GraspPeak] = []
+    while len(out) < top:
+        peak = _pick(maps, ctx)
+        if peak is None:
+            break
+        peak.fallback = fallback
+        out.append(peak)
+        if len(out) < top:
+            _suppress(maps, ctx, peak, max(radius_px, 1.0))
+    return out
+
+
+def _check(depth_m, K, region_mask, top: int) -> None:
+    from funcbin.errors import UserError
+
+    d, m = np.asarray(depth_m), np.asarray(region_mask)
+    if d.ndim != 2:
+        raise UserError(f"graspability: depth must be an (H, W) map, got shape {d.shape}; pass one channel")
+    if not np.issubdtype(d.dtype, np.floating):
+        raise UserError(f"graspability: depth is {d.dtype}; give float metres (funcbin.frame.read_depth converts)")
+    finite = d[np.isfinite(d) & (d > 0)]
+    if finite.size and float(np.median(finite)) > 20.0:
+        raise UserError("graspability: depth values look like millimetres (median "
+                        f"{float(np.median(finite)):.0f}); give metres")
+    if m.shape != d.shape:
+        raise UserError(f"graspability: region mask is {m.shape}, depth is {d.shape}; give a mask of the depth's size")
+    if np.asarray(K).shape != (3, 3):
+        raise UserError(f"graspability: K must be 3 x 3, got shape {np.asarray(K).shape}")
+    if top < 1:
+        raise UserError(f"graspability: top must be >= 1, got {top}")
+
+
+def _setup(depth, K, region_mask, gripper, cfg, bbox):
+    """(context, _angle_maps arguments) of one region, or None when it has no measured pixel.
+
+    The region of interest is the region's box plus the gripper's reach. Where that reaches
+    past the image, ``cfg.border`` says what lies there: ``blocked`` (a surface at the camera:
+    no finger goes outside the image) or ``free`` (nothing).
+    """
     import cv2
 
-    depth = np.asarray(depth_m, dtype=np.float32)
     h_img, w_img = depth.shape
     if bbox is None:
         x, y, w, h = cv2.boundingRect(region_mask.astype(np.uint8))
@@ -168,6 +242,10 @@ def graspability(
     c0, c1 = max(b2 - reach, 0), min(b3 + reach, w_img)
     d_roi = depth[r0:r1, c0:c1]
     d_roi = np.where(d_roi > 0, d_roi, FREE_DEPTH_M).astype(np.float32)
+    pad = (r0 - (b0 - reach), (b1 + reach) - r1, c0 - (b2 - reach), (b3 + reach) - c1)
+    if cfg.border == "blocked" and any(pad):
+        d_roi = cv2.copyMakeBorder(d_roi, *pad, cv2.BORDER_CONSTANT, value=BLOCKED_DEPTH_M)
+        r0, c0 = r0 - pad[0], c0 - pad[2]
     if cfg.median_px > 1:
         d_roi = cv2.medianBlur(d_roi, cfg.median_px)  # speckle must not block a finger
     m_roi = np.zeros(d_roi.shape, bool)
@@ -178,29 +256,14 @@ def graspability(
     side = int(math.ceil(math.hypot(hr, wr) * scale)) + 2
     src_c = np.array([(wr - 1) / 2.0, (hr - 1) / 2.0])
     dst_c = np.array([(side - 1) / 2.0, (side - 1) / 2.0])
-
-    ins, min_ins = gripper.insertion_depth_m, gripper.min_insertion_m
     # the pads must overlap the region by min_insertion with tip_clearance to spare above
     # whatever lies under the fingers (the room G's insertion_m then reports)
-    min_ins = min_ins + gripper.tip_clearance_m
-    sigma_px = cfg.sigma_m * ppm
-
-    if jaw_angle_rad is not None:
-        # the preferred jaw angle first; the others only when it collides everywhere
-        first = _best_over(
-            [float(jaw_angle_rad) % math.pi], signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
-            gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg, palm, ppm,
-        )
-        if first is not None:
-            return first
-    thetas = [math.pi * j / cfg.orientations for j in range(cfg.orientations)]
-    best = _best_over(
-        thetas, signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
-        gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg, palm, ppm,
-    )
-    if best is not None and jaw_angle_rad is not None:
-        best.fallback = True
-    return best
+    min_ins = gripper.min_insertion_m + gripper.tip_clearance_m
+    ctx = {"side": side, "wr": wr, "hr": hr, "c0": c0, "r0": r0, "fw_px": fw_px,
+           "ins": gripper.insertion_depth_m, "ppm": ppm, "px_per_m": px_per_m}
+    args = (signed, side, src_c, dst_c, scale, gap_px, fw_px, ft_px, finger_off, min_ins,
+            cfg.sigma_m * ppm, cfg, palm)
+    return ctx, args
 
 
 def _centred(m_r: np.ndarray, ok: np.ndarray, yr: int, xr: int, fw_px: int) -> tuple[float, float]:
@@ -227,21 +290,20 @@ def _centred(m_r: np.ndarray, ok: np.ndarray, yr: int, xr: int, fw_px: int) -> t
     return (xc if ok[yr, int(round(xc))] else float(xr)), xc
 
 
-def _best_over(thetas, signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
-               gap_px, fw_px, ft_px, finger_off, min_ins, ins, sigma_px, cfg,
-               palm=None, ppm: float = 1.0) -> GraspPeak | None:
-    """Highest smoothed-map peak over the jaw angles ``thetas`` (image radians).
+def _angle_maps(thetas, signed, side, src_c, dst_c, scale, gap_px, fw_px, ft_px, finger_off,
+                min_ins, sigma_px, cfg, palm=None) -> list[dict]:
+    """The smoothed Graspability map of every jaw angle in ``thetas`` (image radians), in
+    the rotated frame of each (``M`` maps its pixels back to the region of interest).
 
     ``palm``: ``(rows, cols, finger_length_m)``: the palm's footprint (across, along the
     jaw axis) in the rotated frame and how far above the tips its underside is; the
     tips may go no deeper than ``finger_length_m`` below the highest surface under it.
-    ``ppm``: pixels per metre of the rotated frame (for the peak's ``shift_m``).
     """
     import cv2
 
     flags = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
     border = cv2.BORDER_CONSTANT
-    best: GraspPeak | None = None
+    out = []
     for theta in thetas:
         ct, st = math.cos(theta), math.sin(theta)
         rot = np.array([[ct, -st], [st, ct]]) / scale
@@ -271,25 +333,48 @@ def _best_over(thetas, signed, side, src_c, dst_c, scale, wr, hr, c0, r0,
         if sigma_px > 0.5:
             g = cv2.GaussianBlur(g, (0, 0), sigma_px, borderType=border)
         g = np.where(m_r & ok, g, -1.0)  # G is a graspable position on the region
-        idx = int(np.argmax(g))
-        val = float(g.flat[idx])
-        if val <= 0 or (best is not None and val <= best.confidence):
+        out.append({"theta": theta, "M": M, "g": g, "ok": ok, "m_r": m_r, "z_c": z_c, "z_f": z_f})
+    return out
+
+
+def _pick(maps: list[dict], ctx: dict) -> GraspPeak | None:
+    """The highest peak over the angle maps (the first angle and the first pixel on ties)."""
+    best, arg = None, None
+    for e in maps:
+        idx = int(np.argmax(e["g"]))
+        val = float(e["g"].flat[idx])
+        if val <= 0 or (best is not None and val <= best):
             continue
-        yr, xr = divmod(idx, side)
-        xc, x_mid = _centred(m_r, ok, yr, xr, fw_px)
-        xr = int(round(xc))
-        sx, sy = M @ np.array([xc, yr, 1.0])
-        col = min(max(int(round(sx)), 0), wr - 1) + c0
-        row = min(max(int(round(sy)), 0), hr - 1) + r0
-        tip = min(float(z_f[yr, xr]), float(z_c[yr, xr]) + ins)
-        best = GraspPeak(
-            u=float(min(max(sx, 0.0), wr - 1.0)) + c0 + 0.5,
-            v=float(min(max(sy, 0.0), hr - 1.0)) + r0 + 0.5,
-            jaw_angle_rad=theta,
-            confidence=min(val, 1.0),
-            tip_depth_m=tip,
-            px=(col, row),
-            free_depth_m=float(z_f[yr, xr]),
-            shift_m=(xc - x_mid) / ppm,
-        )
-    return best
+        best, arg = val, (e, idx)
+    if arg is None:
+        return None
+    e, idx = arg
+    side, wr, hr, c0, r0, fw_px, ins, ppm = (ctx[k] for k in ("side", "wr", "hr", "c0", "r0", "fw_px", "ins", "ppm"))
+    yr, xr = divmod(idx, side)
+    xc, x_mid = _centred(e["m_r"], e["ok"], yr, xr, fw_px)
+    xr = int(round(xc))
+    sx, sy = e["M"] @ np.array([xc, yr, 1.0])
+    col = min(max(int(round(sx)), 0), wr - 1) + c0
+    row = min(max(int(round(sy)), 0), hr - 1) + r0
+    z_f, z_c = e["z_f"], e["z_c"]
+    return GraspPeak(
+        u=float(min(max(sx, 0.0), wr - 1.0)) + c0 + 0.5,
+        v=float(min(max(sy, 0.0), hr - 1.0)) + r0 + 0.5,
+        jaw_angle_rad=e["theta"],
+        confidence=min(best, 1.0),
+        tip_depth_m=min(float(z_f[yr, xr]), float(z_c[yr, xr]) + ins),
+        px=(col, row),
+        free_depth_m=float(z_f[yr, xr]),
+        shift_m=(xc - x_mid) / ppm,
+    )
+
+
+def _suppress(maps: list[dict], ctx: dict, peak: GraspPeak, radius_px: float) -> None:
+    """Take every position within ``radius_px`` (image pixels) of ``peak`` out of the maps."""
+    side = ctx["side"]
+    ys, xs = np.mgrid[0:side, 0:side].astype(np.float64)
+    for e in maps:
+        M = e["M"]
+        u = M[0, 0] * xs + M[0, 1] * ys + M[0, 2] + ctx["c0"] + 0.5
+        v = M[1, 0] * xs + M[1, 1] * ys + M[1, 2] + ctx["r0"] + 0.5
+        e["g"] = np.where((u - peak.u) ** 2 + (v - peak.v) ** 2 < radius_px ** 2, -1.0, e["g"])

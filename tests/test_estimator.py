@@ -1,5 +1,7 @@
 """estimator: known answers on analytic depth images of flat rods (camera looking down)."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -525,3 +527,61 @@ def test_a_grasp_blocked_by_the_bin_wall_is_approached_tilted_about_the_jaw_axis
     assert hits(G0, fixed) > 0 and hits(G1, tilted) == 0
     with pytest.raises(ValueError, match="reorient_deg"):
         EstimatorConfig(reorient_deg=[90.0])
+
+
+def _bar(rods, k=0):
+    depth, inst, _, masks, _ = _scene(rods)
+    bars = [m["mask"] for m in masks if m["function"] == "grasping"]
+    return depth, inst, bars
+
+
+def test_graspability_peaks_gives_the_best_n_grasps_apart_in_one_call():
+    from funcbin.estimator.graspability import graspability, graspability_peaks
+
+    cfg = EstimatorConfig()
+    rods = [ROD, S.FlatRod(centre_xy=(0.08, -0.06), yaw_rad=-0.4, z_top_m=0.785)]
+    depth, inst, bars = _bar(rods)
+    both = bars[0] | bars[1]
+    one = graspability(depth, K, both, cfg.gripper, cfg.graspability)
+    peaks = graspability_peaks(depth, K, both, cfg.gripper, cfg.graspability, top=4)
+    assert 2 <= len(peaks) <= 4
+    assert (peaks[0].u, peaks[0].v, peaks[0].jaw_angle_rad) == (one.u, one.v, one.jaw_angle_rad)
+    assert all(a.confidence >= b.confidence for a, b in zip(peaks, peaks[1:], strict=False))
+    # non-maximum suppression: no two peaks within half the opening (in pixels at the bars' depth)
+    r_px = 0.5 * cfg.gripper.opening_m * K[0, 0] / 0.785
+    for i, a in enumerate(peaks):
+        for b in peaks[i + 1:]:
+            assert np.hypot(a.u - b.u, a.v - b.v) >= r_px - 1
+    # the two best lie on the two bars
+    assert {int(inst[p.px[1], p.px[0]]) for p in peaks[:2]} == {1, 2}
+
+
+def test_graspability_border_policy_outside_the_image_is_not_free_space():
+    from funcbin.estimator.config import Graspability
+    from funcbin.estimator.graspability import graspability_peaks
+
+    cfg = EstimatorConfig()
+    # a rod standing along the left image edge: closing across it puts a finger outside the picture
+    x_edge = (8 - K[0, 2]) * 0.785 / K[0, 0]
+    rod = S.FlatRod(centre_xy=(x_edge, -0.06), yaw_rad=np.pi / 2, z_top_m=0.785)
+    depth, _, bars = _bar([rod])
+    free = graspability_peaks(depth, K, bars[0], cfg.gripper, Graspability(border="free"), top=3)
+    blocked = graspability_peaks(depth, K, bars[0], cfg.gripper, Graspability(border="blocked"), top=3)
+    assert free, "with border: free the bar at the edge is graspable"
+    finger_px = 0.5 * cfg.gripper.opening_m * K[0, 0] / 0.785
+    assert any(p.u - finger_px * abs(np.cos(p.jaw_angle_rad)) < 0 for p in free)
+    # blocked (the default): no grasp whose finger would close from outside the image
+    assert Graspability().border == "blocked"
+    assert all(p.u - finger_px * abs(np.cos(p.jaw_angle_rad)) >= 0 for p in blocked)
+
+
+def test_graspability_refuses_wrong_shapes_and_units():
+    from funcbin.estimator.graspability import graspability_peaks
+
+    cfg = EstimatorConfig()
+    depth, _, bars = _bar([ROD])
+    cases = [(np.dstack([depth] * 3), bars[0], "(H, W) map"), ((depth * 1000).astype(np.uint16), bars[0], "float metres"),
+             (depth * 1000, bars[0], "look like millimetres"), (depth, bars[0][:-1], "region mask is")]
+    for d, m, msg in cases:
+        with pytest.raises(UserError, match=re.escape(msg)):
+            graspability_peaks(d, K, m, cfg.gripper, cfg.graspability)
