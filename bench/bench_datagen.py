@@ -32,7 +32,7 @@ def rss_mb() -> float:
 
 
 def ours(cfg, n_scenes: int, out: Path) -> dict:
-    from funcbin.datagen.pipeline import Generator, write_scene
+    from funcbin.datagen.generator import Generator, write_scene
 
     gen = Generator(cfg)
     times = {"physics": 0.0, "render": 0.0, "write": 0.0}
@@ -58,7 +58,7 @@ def naive(cfg, n_scenes: int, out: Path) -> dict:
 
     from funcbin.datagen import physics
     from funcbin.datagen.config import load_checked_part
-    from funcbin.datagen.pipeline import Generator
+    from funcbin.datagen.generator import Generator
     from funcbin.depth import m_to_mm
 
     gen = Generator(cfg)  # for the part assets, the bin and the drop sampler
@@ -140,7 +140,7 @@ def decompose_quat(R):
 
 def memory(cfg, n_scenes: int) -> list[float]:
     """Physics only (drop, settle, reset) for many piles: RSS every 10 % of the run."""
-    from funcbin.datagen.pipeline import Generator
+    from funcbin.datagen.generator import Generator
 
     gen = Generator(cfg)
     out = []

@@ -29,7 +29,7 @@ def audit(dataset_dir: str | Path, progress: bool = True) -> dict:
     from funcbin.datagen import decompose, physics
     from funcbin.datagen.config import DatasetConfig, load_checked_part
     from funcbin.datagen.io import load_scene
-    from funcbin.datagen.pipeline import scene_folders
+    from funcbin.datagen.layout import scene_folders
     from funcbin.datagen.scene import bin_boxes
 
     root = Path(dataset_dir)
@@ -119,7 +119,7 @@ def _integrity(root: Path, cfg) -> tuple[dict[int, str], list[int]]:
     """Damaged scene folders (id -> why) and the scenes the dataset should hold but does not:
     those ``dataset.json`` lists in its splits (else the config's ``scenes``)."""
     from funcbin.datagen.integrity import damage
-    from funcbin.datagen.pipeline import scene_folders
+    from funcbin.datagen.layout import scene_folders
 
     folders = scene_folders(root)
     damaged = {i: why for i, p in folders.items() if (why := damage(p)) is not None}

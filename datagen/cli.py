@@ -91,7 +91,7 @@ def _generate(args) -> int:
 
 
 def _merge(args) -> int:
-    from funcbin.datagen.pipeline import merge
+    from funcbin.datagen.finalize import merge
 
     path = merge(args.merge_out, args.shards)
     print(path)

@@ -61,7 +61,7 @@ def _imwrite(path: Path, img: np.ndarray) -> None:
 
 
 def _splits(root: Path, man: dict) -> list[str]:
-    from funcbin.datagen.pipeline import split_order
+    from funcbin.datagen.finalize import split_order
 
     have = [s for s in split_order(man.get("splits", {}))
             if (root / "annotations" / f"functions_{s}.json").is_file()]

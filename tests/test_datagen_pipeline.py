@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from funcbin.cli import main
-from funcbin.datagen import pipeline
+from funcbin.datagen import generator, pipeline
 from funcbin.datagen.config import load_config
 
 SMALL = {
@@ -89,17 +89,17 @@ def test_merge_refuses_missing_scenes(cfg, tmp_path, capsys):
 
 def test_killed_run_resumed_equals_straight_run(cfg, straight, tmp_path, monkeypatch):
     out = tmp_path / "ds"
-    real = pipeline.Generator.scene
+    real = generator.Generator.scene
 
     def crash_at_1(self, i):
         if i == 1:
             raise RuntimeError("worker killed")
         return real(self, i)
 
-    monkeypatch.setattr(pipeline.Generator, "scene", crash_at_1)
+    monkeypatch.setattr(generator.Generator, "scene", crash_at_1)
     with pytest.raises(RuntimeError, match="worker killed"):
         pipeline.generate(cfg, out, progress=False)
-    monkeypatch.setattr(pipeline.Generator, "scene", real)
+    monkeypatch.setattr(generator.Generator, "scene", real)
     assert sorted(pipeline.complete_scenes(out)) == [0]
     assert not (out / "dataset.json").exists()
     assert not list((out / "scenes").glob(".tmp-*"))
