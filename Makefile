@@ -5,7 +5,7 @@ CONFIG  ?= configs/datasets/default.yaml
 DATASET ?= data/default
 JOBS    ?= 2
 
-.PHONY: install dataset parts test lint train export trials trials-paper bench bench-datagen bench-train bench-infer bench-estimator clean
+.PHONY: install dataset parts test lint train export trials trials-paper bench bench-datagen bench-train bench-infer bench-estimator bench-serve clean
 
 install: $(STAMP)
 
@@ -63,6 +63,10 @@ bench-infer: $(STAMP)
 
 bench-estimator: $(STAMP)
 	$(PY) bench/bench_estimator.py
+
+# a frame through `funcbin serve` over HTTP (needs an exported model: make export)
+bench-serve: $(STAMP)
+	$(PY) bench/bench_serve.py --model $(MODEL) --dataset $(DATASET)
 
 clean:
 	rm -rf .venv build *.egg-info
