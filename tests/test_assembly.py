@@ -447,7 +447,7 @@ def test_the_gripper_clears_the_shaft_top_by_its_lowest_link_near_the_axis():
     import pybullet as pb
 
     from funcbin.assembly.gripper import Gripper, GripperConfig
-    from funcbin.assembly.trial import _shaft_clearance
+    from funcbin.assembly.motion import shaft_clearance as _shaft_clearance
 
     cid = pb.connect(pb.DIRECT)
     try:
