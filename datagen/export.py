@@ -15,7 +15,6 @@ Every export is written to a temporary folder beside ``out`` and renamed when co
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 from pathlib import Path
@@ -72,13 +71,9 @@ def _splits(root: Path, man: dict) -> list[str]:
 
 
 def _coco(root: Path, task: str, split: str) -> dict:
-    from funcbin import coco
+    from funcbin.datagen.io import read_split
 
-    path = root / "annotations" / f"{task}_{split}.json"
-    try:
-        return coco.check(json.loads(path.read_text(encoding="utf-8")), path)
-    except (OSError, ValueError) as e:
-        raise UserError(f"{path}: not readable COCO JSON ({e}); regenerate the dataset") from None
+    return read_split(root, task, split)
 
 
 def _link(target: str, link: Path) -> None:

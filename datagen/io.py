@@ -87,6 +87,35 @@ def resolve_part_file(label: str, dataset_dir: str | Path) -> Path | None:
     return None
 
 
+def annotation_file(dataset_dir: str | Path, task: str, split: str) -> Path:
+    """``DATASET/annotations/{task}_{split}.json`` (task: functions | objects), checked to
+    exist: the one place its name is made. A UserError lists the splits there are."""
+    root = Path(dataset_dir)
+    if not root.is_dir():
+        raise UserError(f"{root}: no such dataset folder")
+    path = root / "annotations" / f"{task}_{split}.json"
+    if not path.is_file():
+        have = sorted(p.stem.removeprefix(f"{task}_") for p in (root / "annotations").glob(f"{task}_*.json"))
+        raise UserError(f"{path}: no annotations for split {split!r}; this dataset has: {', '.join(have) or 'none'}")
+    return path
+
+
+def read_coco(path: str | Path) -> dict:
+    """A COCO annotation file, checked for the fields funcbin reads (funcbin.coco.check)."""
+    from funcbin import coco
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise UserError(f"{path}: not readable COCO JSON ({e}); regenerate the dataset") from None
+    return coco.check(data, path)
+
+
+def read_split(dataset_dir: str | Path, task: str, split: str) -> dict:
+    """The checked COCO dict of one split's ``task`` annotations."""
+    return read_coco(annotation_file(dataset_dir, task, split))
+
+
 def load_manifest(dataset_dir: str | Path) -> dict:
     """``DATASET/dataset.json``, checked to be a funcbin dataset: the one manifest reader.
 

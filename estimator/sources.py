@@ -7,7 +7,6 @@ files become UserError naming the file.
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
@@ -28,15 +27,6 @@ def category_table() -> dict[str, tuple[str, str | None]]:
     return out
 
 
-def _read_json(path: Path, what: str) -> dict:
-    if not path.is_file():
-        raise UserError(f"{path}: {what} not found; check --dataset (a folder made by `funcbin dataset`)")
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise UserError(f"{path}: not valid JSON ({e.msg}, line {e.lineno}); regenerate it") from None
-
-
 def manifest(dataset: str | Path) -> dict:
     from funcbin.datagen.io import load_manifest
 
@@ -52,7 +42,9 @@ def split_of(man: dict, scene: int, dataset: str | Path) -> str:
 
 def split_frames(dataset: str | Path, split: str) -> list[tuple[int, int]]:
     """(scene, frame) of every image of ``split``'s COCO file, sorted."""
-    coco = _read_json(Path(dataset) / "annotations" / f"functions_{split}.json", f"split {split!r}")
+    from funcbin.datagen.io import read_split
+
+    coco = read_split(dataset, "functions", split)
     return sorted({(int(im["scene"]), int(im["frame"])) for im in coco["images"]})
 
 
@@ -90,13 +82,9 @@ class OracleMasks:
 
     def _split(self, split: str):
         if split not in self._coco:
-            d = self.root / "annotations"
-            from funcbin import coco
+            from funcbin.datagen.io import read_split
 
-            fn = coco.check(_read_json(d / f"functions_{split}.json", f"function annotations of split {split!r}"),
-                            d / f"functions_{split}.json")
-            ob = coco.check(_read_json(d / f"objects_{split}.json", f"object annotations of split {split!r}"),
-                            d / f"objects_{split}.json")
+            fn, ob = read_split(self.root, "functions", split), read_split(self.root, "objects", split)
             index: dict[tuple[int, int], int] = {
                 (int(im["scene"]), int(im["frame"])): int(im["id"]) for im in fn["images"]
             }

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from funcbin import coco
 from funcbin.errors import UserError
 
 
@@ -38,22 +36,17 @@ def find_dataset_root(path: str | Path) -> Path | None:
 
 
 def split_file(dataset: str | Path, split: str, task: str = "functions") -> Path:
-    """DATASET/annotations/{task}_{split}.json (task: functions | objects), checked."""
-    path = Path(dataset) / "annotations" / f"{task}_{split}.json"
-    if not Path(dataset).is_dir():
-        raise UserError(f"{dataset}: no such dataset folder")
-    if not path.is_file():
-        have = sorted(p.stem.removeprefix(f"{task}_") for p in (Path(dataset) / "annotations").glob(f"{task}_*.json"))
-        raise UserError(f"{path}: no annotations for split {split!r}; this dataset has: {', '.join(have) or 'none'}")
-    return path
+    """DATASET/annotations/{task}_{split}.json, checked (datagen.io.annotation_file)."""
+    from funcbin.datagen.io import annotation_file
+
+    return annotation_file(dataset, task, split)
 
 
 def load_coco(path: str | Path) -> dict:
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError) as e:
-        raise UserError(f"{path}: not readable COCO JSON ({e})") from None
-    return coco.check(data, path)
+    """A checked COCO file (datagen.io.read_coco)."""
+    from funcbin.datagen.io import read_coco
+
+    return read_coco(path)
 
 
 def dataset_images(root: str | Path) -> dict[str, dict]:

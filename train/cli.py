@@ -18,8 +18,8 @@ def register(subparsers) -> None:
     p.add_argument("--resume", action="store_true", help="continue from --out/last.pt")
     p.add_argument("--epochs", type=int, help="override the config's epochs")
     p.add_argument("--device", choices=("cpu", "cuda"), help="override the config's device")
-    p.add_argument("--task", choices=("functions", "objects"),
-                   help="override data.task: function regions or whole parts (the estimator's object term)")
+    p.add_argument("--task", choices=("functions", "objects", "joint"),
+                   help="override data.task: function regions, whole parts (the estimator's object term), or both")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     p.set_defaults(func=_handler, outputs=[("out", "dir")], lock="out")
 

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import contextlib
 import io
-import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from funcbin.datagen.io import annotation_file, read_coco
 from funcbin.errors import UserError
 from funcbin.labels import taxonomy
 
@@ -72,19 +72,10 @@ class Split:
     coco: object  # pycocotools.coco.COCO
 
 
-def _read_coco(path: Path) -> dict:
-    from funcbin import coco
-
-    try:
-        return coco.check(json.loads(path.read_text(encoding="utf-8")), path)
-    except (OSError, ValueError) as e:
-        raise UserError(f"{path}: not a COCO annotation file ({e}); regenerate the dataset") from None
-
-
 def _load_coco(path: Path, data: dict | None = None):
     from pycocotools.coco import COCO
 
-    data = _read_coco(path) if data is None else data
+    data = read_coco(path) if data is None else data
     with contextlib.redirect_stdout(io.StringIO()):
         c = COCO()
         c.dataset = data
@@ -124,10 +115,7 @@ def open_split(root: str | Path, task: str, split: str) -> Split:
         raise UserError(f"data.task: unknown {task!r}; choose one of {', '.join(TASKS)}")
     root = Path(root)
     meta = dataset_manifest(root)
-    ann_file = root / "annotations" / f"{'functions' if task == 'joint' else task}_{split}.json"
-    if not ann_file.is_file():
-        raise UserError(f"{ann_file}: split {split!r} has no annotation file; the dataset has "
-                        f"{', '.join(sorted(meta.get('splits', {}))) or 'no splits'}")
+    ann_file = annotation_file(root, "functions" if task == "joint" else task, split)
     if task == "joint":
         return _open_joint(root, meta, ann_file, split)
     coco = _load_coco(ann_file)
@@ -148,12 +136,10 @@ def _open_joint(root: Path, meta: dict, ann_file: Path, split: str) -> Split:
     """The functions and the objects file of a split as one COCO (labels.taxonomy.joint_categories)."""
     from funcbin import coco as coco_check
 
-    fn = _read_coco(ann_file)
+    fn = read_coco(ann_file)
     family = family_of(meta, sorted(fn["categories"], key=lambda c: c["id"]), str(ann_file))
-    obj_file = root / "annotations" / f"objects_{split}.json"
-    if not obj_file.is_file():
-        raise UserError(f"{obj_file}: a joint model needs the split's whole-part annotations; regenerate the dataset")
-    ob = _read_coco(obj_file)
+    obj_file = annotation_file(root, "objects", split)
+    ob = read_coco(obj_file)
     cats = taxonomy.joint_categories(family, [c["name"] for c in sorted(ob["categories"], key=lambda c: c["id"])])
     merged = coco_check.merge_joint(fn, ob, cats, obj_file)
     return _split(root, meta, ann_file, "joint", family, cats, _load_coco(ann_file, merged), split)
