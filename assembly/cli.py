@@ -29,6 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, help="overrides the config's seed")
     p.add_argument("--resume", action="store_true",
                    help="keep the piles a stopped run of the same config finished (--out/progress/)")
+    p.add_argument("--cell", help="the cell file: its gripper and bin over the config's (funcbin/cell.py)")
     p.set_defaults(func=_trials, outputs=[("out", "dir")], lock="out")
 
 
@@ -44,6 +45,6 @@ def _trials(args) -> int:
             raise UserError(f"--{name}: must be >= 1, got {v}")
     summary = trials(args.config, out=args.out, model=args.model, objects_model=args.objects_model,
                      dataset=args.dataset, workers=args.workers, trials_per_rod=args.trials,
-                     seed=args.seed, resume=args.resume)
+                     seed=args.seed, resume=args.resume, cell=args.cell)
     print(summary["text"])
     return 0

@@ -107,6 +107,12 @@ class TrialsConfig:
             raise ValueError(f"retries: must be >= 0, got {self.retries}")
 
 
-def load_trials_config(path: str | Path | None) -> TrialsConfig:
+def load_trials_config(path: str | Path | None, cell=None) -> TrialsConfig:
+    """Trials config from YAML ``path`` (defaults when None); ``cell`` (funcbin.cell.Cell)
+    sets the simulated gripper and the estimator's over it."""
+    from funcbin.config import deep_merge
+
     data = load_yaml(path) if path is not None else {}
+    if cell is not None:
+        data = deep_merge(data, cell.trials_overrides())
     return from_dict(TrialsConfig, data, source=str(path) if path else "trials config")

@@ -29,11 +29,13 @@ def _joint(model: str) -> bool:
 def trials(config: str | Path | None, out: str | Path, model: str | None = None,
            objects_model: str | None = None, dataset: str | Path | None = None,
            workers: int | None = None, trials_per_rod: int | None = None,
-           seed: int | None = None, resume: bool = False) -> dict:
+           seed: int | None = None, resume: bool = False, cell=None) -> dict:
     """Run the trials of ``config`` and write ``out``/{tables.md, trials.csv, trials.png,
     rates.png, config.json}, each pile's results into ``out``/progress/ as it finishes (``resume``:
     run only the piles missing there). ``model`` None means oracle masks. Returns ``{"rows", "text", "means"}``."""
-    cfg = load_trials_config(config)
+    from funcbin.cell import load_cell
+
+    cfg = load_trials_config(config, cell=load_cell(cell) if isinstance(cell, str | Path) else cell)
     over = {k: v for k, v in (("trials_per_rod", trials_per_rod), ("seed", seed)) if v is not None}
     if over:
         cfg = dataclasses.replace(cfg, **over)

@@ -24,6 +24,8 @@ def register(subparsers) -> None:
                    help="generate scenes i with i %% N == K (default: from SLURM_ARRAY_TASK_ID/"
                         "SLURM_ARRAY_TASK_COUNT or JOB_COMPLETION_INDEX/FUNCBIN_SHARD_COUNT, else 0/1)")
     p.add_argument("--resume", action="store_true", help="keep the finished scenes of --out, make the rest")
+    p.add_argument("--cell", default=None, help="render for this cell: its camera (size, intrinsics) and bin "
+                   "(funcbin/cell.py) over the config's")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_generate, outputs=[("out", "dir")])
     sub = p.add_subparsers(dest="dataset_command", metavar="ACTION")
@@ -71,7 +73,9 @@ def _generate(args) -> int:
     if args.seed is not None:
         overrides["seed"] = args.seed
     shard = parse_shard(args.shard)
-    cfg = load_config(args.config, overrides)
+    from funcbin.cell import load_cell
+
+    cfg = load_config(args.config, overrides, cell=load_cell(args.cell))
     s = generate(cfg, args.out, workers=args.workers, shard=shard, resume=args.resume,
                  source=args.config or "config", progress=not args.no_progress)
     t = s["times"]

@@ -229,11 +229,14 @@ def part_file_label(path: Path) -> str:
         return Path(path).resolve().as_posix()
 
 
-def load_config(path: str | Path | None, overrides: dict | None = None) -> DatasetConfig:
-    """Read and validate a dataset config (None: the built-in defaults)."""
-    from funcbin.config import from_dict, load_yaml
+def load_config(path: str | Path | None, overrides: dict | None = None, cell=None) -> DatasetConfig:
+    """Read and validate a dataset config (None: the built-in defaults); ``cell``
+    (funcbin.cell.Cell) sets its camera and bin over it, ``overrides`` top-level keys."""
+    from funcbin.config import deep_merge, from_dict, load_yaml
 
     data = load_yaml(path) if path is not None else {}
+    if cell is not None:
+        data = deep_merge(data, cell.dataset_overrides())
     data.update(overrides or {})
     source = str(path) if path is not None else "config"
     cfg = from_dict(DatasetConfig, data, source=source)

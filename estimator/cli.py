@@ -36,6 +36,8 @@ def register(sub) -> None:
     p.add_argument("--depth-range", nargs=2, type=float, metavar=("PMIN", "PMAX"),
                    help="metres of eq. 1's 1 and 255 (8-bit depth)")
     p.add_argument("--depth-scale", type=float, default=0.001, help="metres per unit of integer depth (0.001)")
+    p.add_argument("--cell", help="with --depth: the cell file (camera, gripper, bin; funcbin/cell.py); "
+                   "its camera stands in for --camera")
     p.add_argument("--top", type=int, help="with --depth: keep the N best candidates")
     p.add_argument("--frame", type=int, default=0, help="frame of --scene (default 0)")
     p.add_argument("--method", choices=("function", "baseline"), help="overrides the config's method")
@@ -59,7 +61,8 @@ def register(sub) -> None:
                        "the ranked candidates. Binds to localhost unless --host says otherwise.")
     v.add_argument("--model", required=True, help="exported function model (model.pt)")
     v.add_argument("--objects-model", help="objects model (w3 = 1 and the baseline)")
-    v.add_argument("--camera", required=True, help="the cell camera's intrinsics (as estimate --camera)")
+    v.add_argument("--camera", help="the cell camera's intrinsics (as estimate --camera; or --cell's)")
+    v.add_argument("--cell", help="the cell file: camera, gripper, bin (funcbin/cell.py)")
     v.add_argument("--config", help="estimator YAML")
     v.add_argument("--host", default="127.0.0.1", help="interface (default 127.0.0.1: this machine only)")
     v.add_argument("--port", type=int, default=8000)
@@ -79,7 +82,8 @@ def _serve(args) -> int:
 
     if args.max_upload_mb <= 0:
         raise UserError("--max-upload-mb: must be > 0")
-    serve(args.model, args.camera, args.objects_model, args.config, args.host, args.port, args.max_upload_mb)
+    serve(args.model, args.camera, args.objects_model, args.config, args.host, args.port, args.max_upload_mb,
+          cell=args.cell)
     return 0
 
 
@@ -116,19 +120,23 @@ def _frames(args):
 
 def _estimate_depth(args) -> int:
     from funcbin.api import Estimator
+    from funcbin.cell import load_cell
     from funcbin.estimator.run import write_frame
     from funcbin.frame import read_camera, read_depth
 
-    if args.oracle or not args.camera or args.dataset:
-        raise UserError("--depth: give --model M and --camera C (a real frame has no dataset or oracle)")
+    if args.oracle or not (args.camera or args.cell) or args.dataset:
+        raise UserError("--depth: give --model M and --camera C or --cell CELL (a real frame has no dataset or oracle)")
     if args.top is not None and args.top < 1:
         raise UserError("--top: must be >= 1")
-    est = Estimator.load(args.model, args.objects_model, args.config, method=args.method)
+    cell = load_cell(args.cell)
+    if not args.camera and cell.camera is None:
+        raise UserError(f"{args.cell}: the cell file names no camera; add camera: or give --camera")
+    est = Estimator.load(args.model, args.objects_model, args.config, cell=cell, method=args.method)
     depth = read_depth(args.depth, args.depth_encoding, args.depth_scale,
                        tuple(args.depth_range) if args.depth_range else None)
-    cam = read_camera(args.camera)
+    cam = read_camera(args.camera) if args.camera else cell.camera
     res = est(depth, cam, top=args.top)
-    res.update(source={"depth": str(args.depth), "camera": str(args.camera)},
+    res.update(source={"depth": str(args.depth), "camera": str(args.camera or args.cell)},
                K=cam["K"].tolist(), T_world_cam=None if cam["T_world_cam"] is None else cam["T_world_cam"].tolist())
     json_path, _ = write_frame(Path(args.out), {"depth_m": depth, "K": cam["K"]}, res, name=Path(args.depth).stem)
     why = f" ({res['reason']})" if res.get("reason") else ""

@@ -208,8 +208,13 @@ class EstimatorConfig:
             raise ValueError("same_object_fraction: must be in (0, 1]")
 
 
-def load_config(path: str | Path | None = None, **overrides) -> EstimatorConfig:
-    """Config from YAML ``path`` (defaults when None); ``overrides`` replace top-level keys."""
+def load_config(path: str | Path | None = None, cell=None, **overrides) -> EstimatorConfig:
+    """Config from YAML ``path`` (defaults when None); ``cell`` (funcbin.cell.Cell) sets the
+    gripper over it; ``overrides`` replace top-level keys."""
+    from funcbin.config import deep_merge
+
     data = load_yaml(path) if path is not None else {}
+    if cell is not None:
+        data = deep_merge(data, cell.estimator_overrides())
     data.update({k: v for k, v in overrides.items() if v is not None})
     return from_dict(EstimatorConfig, data, source=str(path) if path else "estimator config")

@@ -31,9 +31,11 @@ class Estimator:
 
     @classmethod
     def load(cls, model: str | Path, objects_model: str | Path | None = None,
-             config: str | Path | None = None, device: str = "cpu", **overrides) -> Estimator:
+             config: str | Path | None = None, device: str = "cpu", cell=None, **overrides) -> Estimator:
         """``model``: exported model.pt (or checkpoint); ``config``: estimator YAML (None:
-        defaults, with w3 = 1 when an objects model or a joint model gives whole parts); ``overrides``: top-level keys."""
+        defaults, with w3 = 1 when an objects model or a joint model gives whole parts); ``cell``: a cell
+        file or ``funcbin.cell.Cell`` (its gripper, and its camera when a call gives none);
+        ``overrides``: top-level keys."""
         from funcbin import infer
         from funcbin.estimator.config import load_config
         from funcbin.estimator.sources import joint
@@ -45,9 +47,16 @@ class Estimator:
         opred = infer.load(str(objects_model), device=device) if objects_model else None
         if (opred is not None or joint(pred)) and config is None and "weights" not in overrides:
             overrides["weights"] = {"w3": 1.0}
-        return cls(pred, opred, load_config(config, **overrides))
+        from funcbin.cell import Cell, load_cell
 
-    def __call__(self, depth, camera, top: int | None = None, **depth_options) -> dict:
+        cell = cell if isinstance(cell, Cell) or cell is None else load_cell(cell)
+        est = cls(pred, opred, load_config(config, cell=cell, **overrides))
+        est.camera = cell.camera if cell is not None else None
+        return est
+
+    camera = None  # the cell's camera (Estimator.load(cell=...)): used when a call gives none
+
+    def __call__(self, depth, camera=None, top: int | None = None, **depth_options) -> dict:
         """``depth``: a file (``funcbin.frame.read_depth``) or an (H, W) array in metres;
         ``camera``: a file (``funcbin.frame.read_camera``) or a dict with ``K`` (funcbin
         convention) and optionally ``T_world_cam``, ``width``, ``height``. Returns the
@@ -57,6 +66,10 @@ class Estimator:
         from funcbin.estimator.sources import model_masks, model_objects
 
         d = frame.read_depth(depth, **depth_options) if isinstance(depth, str | Path) else _metres(depth)
+        if camera is None:
+            if self.camera is None:
+                raise UserError("camera: give the frame's camera (a file or {'K': K}) or load with a cell file")
+            camera = self.camera
         cam = frame.read_camera(camera) if isinstance(camera, str | Path) else dict(camera)
         frame.check_frame(d, cam, str(depth) if isinstance(depth, str | Path) else "depth")
         cfg = self.cfg

@@ -31,6 +31,14 @@ def load_yaml(path: str | Path) -> dict:
     return data
 
 
+def deep_merge(base: dict, over: dict) -> dict:
+    """``base`` with ``over``'s keys put in, mappings merged key by key (a new dict)."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def from_dict(cls: type[T], data: dict, source: str = "config", prefix: str = "") -> T:
     """Build dataclass ``cls`` from ``data`` recursively.
 

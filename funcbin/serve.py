@@ -60,13 +60,17 @@ def make_app(estimator, camera: dict, max_bytes: int = 32 << 20, name: str = "fu
     return app
 
 
-def serve(model: str, camera: str, objects_model: str | None = None, config: str | None = None,
-          host: str = "127.0.0.1", port: int = 8000, max_mb: float = 32.0) -> None:
+def serve(model: str, camera: str | None, objects_model: str | None = None, config: str | None = None,
+          host: str = "127.0.0.1", port: int = 8000, max_mb: float = 32.0, cell: str | None = None) -> None:
     import uvicorn
 
     from funcbin.api import Estimator
+    from funcbin.cell import load_cell
     from funcbin.frame import read_camera
 
-    est = Estimator.load(model, objects_model, config)
-    app = make_app(est, read_camera(camera), int(max_mb * (1 << 20)))
+    c = load_cell(cell)
+    if camera is None and (c is None or c.camera is None):
+        raise UserError("serve: give --camera C, or --cell CELL whose file names the camera")
+    est = Estimator.load(model, objects_model, config, cell=c)
+    app = make_app(est, read_camera(camera) if camera else c.camera, int(max_mb * (1 << 20)))
     uvicorn.run(app, host=host, port=port, log_level="info")

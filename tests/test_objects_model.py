@@ -249,6 +249,11 @@ def test_estimate_depth_cli_writes_the_ranked_candidates(models, tiny_dataset, t
     assert (out / "cam0.estimate.png").is_file()
     assert len(res["candidates"]) <= 2 and (res["candidates"] or res["reason"])
     assert res["source"] == {"depth": str(png), "camera": str(ros)}
+    # the cell file's camera (a path relative to the cell file) stands in for --camera
+    (tmp_path / "cell.yaml").write_text(f"camera: {ros.name}\n")
+    assert main(["estimate", "--model", str(fn), "--objects-model", str(ob), "--depth", str(png),
+                 "--cell", str(tmp_path / "cell.yaml"), "--top", "2", "--out", str(tmp_path / "oc")]) == 0
+    assert json.loads((tmp_path / "oc" / "cam0.estimate.json").read_text())["candidates"] == res["candidates"]
     # a frame and a camera of different sizes: one line, exit 2
     (tmp_path / "small.yaml").write_text("fx: 100\nfy: 100\ncx: 40\ncy: 30\nwidth: 80\nheight: 60\n")
     assert main(["estimate", "--model", str(fn), "--depth", str(png), "--camera", str(tmp_path / "small.yaml"),
