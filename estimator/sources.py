@@ -156,16 +156,10 @@ def _threshold(predictor, mask_threshold: float | None) -> float:
     return float(getattr(predictor, "mask_threshold", 0.5) if mask_threshold is None else mask_threshold)
 
 
-def _is_object(c: dict) -> bool:
-    from funcbin.labels.taxonomy import is_object
-
-    return is_object(c)
-
-
 def joint(predictor) -> bool:
     """A joint model (``task: joint``): function regions and whole parts from one network."""
     cats = _categories_of(predictor)
-    return any(_is_object(c) for c in cats) and not all(_is_object(c) for c in cats)
+    return any(taxonomy.is_object(c) for c in cats) and not all(taxonomy.is_object(c) for c in cats)
 
 
 def objects_source(predictor, objects_predictor):
@@ -212,7 +206,7 @@ def model_masks(predictor, depth_m: np.ndarray, mask_threshold: float | None, mi
         c = cats.get(int(lab))
         if c is None:
             raise UserError(f"model: label {int(lab)} is not among its categories {sorted(cats)}")
-        if _is_object(c):
+        if taxonomy.is_object(c):
             continue
         fn, cls = table.get(c["name"], (c.get("function"), c.get("region_class")))
         out.append(
@@ -237,5 +231,5 @@ def model_objects(predictor, depth_m: np.ndarray, mask_threshold: float | None, 
     return [
         {"mask": np.asarray(m) >= thr, "score": float(s), "part_id": None}
         for lab, s, m in zip(det["labels"], det["scores"], det["masks"], strict=True)
-        if float(s) >= min_score and (not mixed or _is_object(cats.get(int(lab), {})))
+        if float(s) >= min_score and (not mixed or taxonomy.is_object(cats.get(int(lab), {})))
     ]

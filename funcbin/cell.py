@@ -102,7 +102,7 @@ def load_cell(path: str | Path | None) -> Cell | None:
     if path is None:
         return None
     from funcbin.config import from_dict, load_yaml
-    from funcbin.frame import read_camera
+    from funcbin.frame import camera_from_mapping, read_camera
 
     path = Path(path)
     if not path.is_file():
@@ -116,17 +116,7 @@ def load_cell(path: str | Path | None) -> Cell | None:
         cam_path = Path(cam) if Path(cam).is_absolute() else path.parent / cam
         cell.camera = read_camera(cam_path)
     elif isinstance(cam, dict):
-        import tempfile
-
-        from funcbin.io import dumps_json
-
-        with tempfile.TemporaryDirectory() as tmp:  # one reader for both forms: read_camera's
-            p = Path(tmp) / "camera.json"
-            p.write_text(dumps_json(cam), encoding="utf-8")
-            try:
-                cell.camera = read_camera(p)
-            except UserError as e:
-                raise UserError(f"{path}: camera: {str(e).split(': ', 1)[-1]}") from None
+        cell.camera = camera_from_mapping(cam, f"{path}: camera")
     elif cam is not None:
         raise UserError(f"{path}: camera: give a calibration file's path or fx, fy, cx, cy, width, height")
     return cell

@@ -153,7 +153,11 @@ def read_camera(path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise UserError(f"{path}: camera file not found")
-    data = _load_mapping(path)
+    return camera_from_mapping(_load_mapping(path), path)
+
+
+def camera_from_mapping(data: dict, path) -> dict:
+    """``read_camera``'s result from an already-read mapping; ``path`` names it in errors."""
     if "camera_matrix" in data or "K" in data or "k" in data:
         key = next(k for k in ("camera_matrix", "K", "k") if k in data)
         K = _matrix(data[key], path, key)
