@@ -52,6 +52,10 @@ class ModelConfig:
     mask_roi_size: int = 14
     # resnet18 archs: channels of each mask head conv; empty = the arch's own (lite: 128, 128)
     mask_head_layers: list[int] = field(default_factory=list)
+    # resnet18 archs: dilation of the mask head convs. A whole part lying across its box
+    # needs the head to see the box end to end: 4 convs at dilation 2 span 17 bins of a
+    # 14-grid, 2 at dilation 1 only 5 (docs/experiments/2026-12-17-mask-head.md)
+    mask_head_dilation: int = 1
     # test time: a pixel belongs to a detection where its mask probability is at least this
     # (MMDetection's mask_thr_binary); evaluation, export and the estimator read it from here
     mask_threshold: float = 0.5
@@ -78,6 +82,10 @@ class ModelConfig:
             raise ValueError("model.box_detections_per_img: must be >= 1")
         if not 0.0 < self.mask_threshold < 1.0:
             raise ValueError("model.mask_threshold: give a mask probability between 0 and 1 (0.5 is usual)")
+        if not 1 <= self.mask_head_dilation <= 4:
+            raise ValueError("model.mask_head_dilation: give 1 to 4 (torchvision's is 1)")
+        if self.mask_head_dilation != 1 and self.arch.startswith("maskrcnn_resnet50"):
+            raise ValueError(f"model.mask_head_dilation: only for the resnet18 archs; {self.arch} keeps torchvision's heads")
         if self.mask_head_layers and (self.arch.startswith("maskrcnn_resnet50") or min(self.mask_head_layers) <= 0):
             raise ValueError("model.mask_head_layers: positive channel counts, for the resnet18 archs only")
 
@@ -121,8 +129,6 @@ def build_model(cfg: ModelConfig, num_classes: int):
     Pretrained weights (``cfg.pretrained``) are loaded from a local file only; heads
     whose shapes do not match ``num_classes`` are kept freshly initialised.
     """
-    import torch
-    from torchvision.models import resnet18
     from torchvision.models.detection import (
         maskrcnn_resnet50_fpn,
         maskrcnn_resnet50_fpn_v2,
@@ -139,38 +145,12 @@ def build_model(cfg: ModelConfig, num_classes: int):
         image_std=[0.25, 0.25, 0.25],
         _skip_resize=not cfg.resize_train,
     )
-    if cfg.arch == "maskrcnn_resnet50_fpn_v2":
-        model = maskrcnn_resnet50_fpn_v2(
-            weights=None, weights_backbone=None, num_classes=num_classes,
-            trainable_backbone_layers=cfg.trainable_backbone_layers, **kw,
-        )
-    elif cfg.arch == "maskrcnn_resnet50_fpn":
-        model = maskrcnn_resnet50_fpn(
-            weights=None, weights_backbone=None, num_classes=num_classes,
-            trainable_backbone_layers=cfg.trainable_backbone_layers, **kw,
-        )
+    resnet50 = {"maskrcnn_resnet50_fpn_v2": maskrcnn_resnet50_fpn_v2, "maskrcnn_resnet50_fpn": maskrcnn_resnet50_fpn}
+    if cfg.arch in resnet50:
+        model = resnet50[cfg.arch](weights=None, weights_backbone=None, num_classes=num_classes,
+                                   trainable_backbone_layers=cfg.trainable_backbone_layers, **kw)
     else:
-        from torchvision.ops import misc as misc_nn_ops
-
-        def gn(c):
-            return torch.nn.GroupNorm(32, c)
-
-        norm_layer = {"frozen_bn": misc_nn_ops.FrozenBatchNorm2d, "bn": torch.nn.BatchNorm2d, "gn": gn}[cfg.norm]
-        backbone = resnet18(weights=None, norm_layer=norm_layer)
-        head_norm = gn if cfg.head_norm == "gn" else None
-        own = tuple(int(c) for c in cfg.mask_head_layers)  # empty: the arch's own mask head
-        if cfg.arch == "resnet18_fpn_tiny":
-            # CPU tests: fewer FPN channels and smaller heads
-            model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 64, head_norm), num_classes, kw, 256,
-                           own or (64, 64), head_norm)
-        elif cfg.arch == "resnet18_fpn_lite":
-            # CPU training: the 4 x 256-channel mask head on every positive RoI is most of a
-            # resnet18_fpn step on CPU; 128-channel FPN and 2 x 128 mask convs cut it ~10x
-            model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 128, head_norm), num_classes, kw, 512,
-                           own or (128, 128), head_norm)
-        else:
-            model = _small(_fpn(backbone, cfg.trainable_backbone_layers, 256, head_norm), num_classes, kw, 1024,
-                           own or (256,) * 4, head_norm)
+        model = _resnet18_model(cfg, num_classes, kw)
 
     if list(cfg.anchor_sizes) != [32, 64, 128, 256, 512]:
         from torchvision.models.detection.anchor_utils import AnchorGenerator
@@ -187,26 +167,55 @@ def build_model(cfg: ModelConfig, num_classes: int):
 
     path = _resolve_pretrained(cfg.pretrained, cfg.arch)
     if path is not None:
-        try:
-            state = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as e:  # pickle/zip errors of a file that is no state dict
-            raise UserError(f"model.pretrained: {path} is not a torch state dict ({type(e).__name__}); "
-                            "give a .pth/.pt file saved with torch.save(model.state_dict())") from None
-        state = state.get("model", state) if isinstance(state, dict) else state
-        if not isinstance(state, dict):
-            raise UserError(f"model.pretrained: {path} holds no state dict")
-        own = model.state_dict()
-        if not any(k in own for k in state) and any(f"backbone.body.{k}" in own for k in state):
-            # a plain classification backbone (torchvision resnet state dict): its trunk
-            state = {f"backbone.body.{k}": v for k, v in state.items()}
-        kept = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
-        if not kept:
-            raise UserError(f"model.pretrained: no tensor of {path} fits arch {cfg.arch!r}; "
-                            "give weights of the same architecture or set pretrained: none")
-        skipped = sorted(k for k in state if k not in kept)
-        model.load_state_dict(kept, strict=False)
-        log.info("loaded %d tensors from %s (%d skipped: heads sized for other classes)", len(kept), path, len(skipped))
+        _load_pretrained(model, path, cfg.arch)
     return model
+
+
+def _resnet18_model(cfg: ModelConfig, num_classes: int, kw: dict):
+    """The resnet18 archs: FPN width and head sizes per arch, GroupNorm where asked."""
+    import torch
+    from torchvision.models import resnet18
+    from torchvision.ops import misc as misc_nn_ops
+
+    def gn(c):
+        return torch.nn.GroupNorm(32, c)
+
+    norm_layer = {"frozen_bn": misc_nn_ops.FrozenBatchNorm2d, "bn": torch.nn.BatchNorm2d, "gn": gn}[cfg.norm]
+    backbone = resnet18(weights=None, norm_layer=norm_layer)
+    head_norm = gn if cfg.head_norm == "gn" else None
+    own = tuple(int(c) for c in cfg.mask_head_layers)  # empty: the arch's own mask head
+    # fpn_tiny: CPU tests, fewer FPN channels and smaller heads. fpn_lite: CPU training;
+    # the 4 x 256-channel mask head on every positive RoI is most of a resnet18_fpn step
+    # on CPU, a 128-channel FPN and 2 x 128 mask convs cut it ~10x
+    fpn, box_rep, mask = {"resnet18_fpn_tiny": (64, 256, (64, 64)), "resnet18_fpn_lite": (128, 512, (128, 128)),
+                          "resnet18_fpn": (256, 1024, (256,) * 4)}[cfg.arch]
+    return _small(_fpn(backbone, cfg.trainable_backbone_layers, fpn, head_norm), num_classes, kw, box_rep,
+                  own or mask, head_norm, cfg.mask_head_dilation)
+
+
+def _load_pretrained(model, path: Path, arch: str) -> None:
+    """The tensors of a local state dict that fit ``model`` (a plain resnet one: its trunk)."""
+    import torch
+
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # pickle/zip errors of a file that is no state dict
+        raise UserError(f"model.pretrained: {path} is not a torch state dict ({type(e).__name__}); "
+                        "give a .pth/.pt file saved with torch.save(model.state_dict())") from None
+    state = state.get("model", state) if isinstance(state, dict) else state
+    if not isinstance(state, dict):
+        raise UserError(f"model.pretrained: {path} holds no state dict")
+    own = model.state_dict()
+    if not any(k in own for k in state) and any(f"backbone.body.{k}" in own for k in state):
+        # a plain classification backbone (torchvision resnet state dict): its trunk
+        state = {f"backbone.body.{k}": v for k, v in state.items()}
+    kept = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+    if not kept:
+        raise UserError(f"model.pretrained: no tensor of {path} fits arch {arch!r}; "
+                        "give weights of the same architecture or set pretrained: none")
+    skipped = sorted(k for k in state if k not in kept)
+    model.load_state_dict(kept, strict=False)
+    log.info("loaded %d tensors from %s (%d skipped: heads sized for other classes)", len(kept), path, len(skipped))
 
 
 def _fpn(resnet, trainable_layers: int, out_channels: int, norm_layer=None):
@@ -228,7 +237,8 @@ def _fpn(resnet, trainable_layers: int, out_channels: int, norm_layer=None):
     )
 
 
-def _small(backbone, num_classes: int, kw: dict, box_rep: int, mask_layers: tuple, norm_layer=None):
+def _small(backbone, num_classes: int, kw: dict, box_rep: int, mask_layers: tuple, norm_layer=None,
+           dilation: int = 1):
     from torchvision.models.detection import MaskRCNN
     from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
     from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
@@ -239,7 +249,7 @@ def _small(backbone, num_classes: int, kw: dict, box_rep: int, mask_layers: tupl
         num_classes=None,
         box_head=TwoMLPHead(c * 7 * 7, box_rep),
         box_predictor=FastRCNNPredictor(box_rep, num_classes),
-        mask_head=MaskRCNNHeads(c, mask_layers, 1, norm_layer=norm_layer),
+        mask_head=MaskRCNNHeads(c, mask_layers, dilation, norm_layer=norm_layer),
         mask_predictor=MaskRCNNPredictor(mask_layers[-1], mask_layers[-1], num_classes),
         **kw,
     )

@@ -21,6 +21,7 @@ import numpy as np
 from funcbin.config import from_dict, load_yaml, to_dict
 from funcbin.errors import UserError
 from funcbin.io import atomic_write, write_json, write_text
+from funcbin.train.curves import plot_curves
 from funcbin.train.data import AugConfig, DepthCocoDataset, collate, open_split
 from funcbin.train.model import ModelConfig, build_model
 
@@ -156,47 +157,6 @@ def load_checkpoint(path: str | Path) -> dict:
     if not isinstance(ckpt, dict) or "model" not in ckpt or "model_config" not in ckpt:
         raise UserError(f"{path}: not a funcbin checkpoint (no model / model_config)")
     return ckpt
-
-
-def plot_curves(history: list[dict], path: Path) -> None:
-    """PNG of training loss, val mAP and val segm AP50 per category, per epoch."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ep = [h["epoch"] for h in history]
-    fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4))
-    a.plot(ep, [h["train"]["loss"] for h in history], "o-", label="total")
-    for k in sorted(history[-1]["train"]["losses"]):
-        a.plot(ep, [h["train"]["losses"].get(k, float("nan")) for h in history], ".--", label=k)
-    a.set_xlabel("epoch")
-    a.set_ylabel("train loss")
-    a.set_yscale("log")
-    a.legend(fontsize=7)
-    ev = [h for h in history if h.get("val")]
-    for iou in ("segm", "bbox"):
-        for key, style in (("AP", "o-"), ("AP50", "s--")):
-            b.plot([h["epoch"] for h in ev], [h["val"][iou][key] or 0.0 for h in ev], style, label=f"{iou} {key}")
-    b.set_xlabel("epoch")
-    b.set_ylabel("val mAP")
-    b.set_ylim(0, 1)
-    b.legend(fontsize=7)
-    b.grid(alpha=0.3)
-    cats = sorted(ev[-1]["val"]["segm"].get("per_category", {})) if ev else []
-    for name in cats:
-        c.plot([h["epoch"] for h in ev],
-               [(h["val"]["segm"].get("per_category", {}).get(name, {}).get("AP50") or 0.0) for h in ev],
-               "o-", label=name)
-    c.set_xlabel("epoch")
-    c.set_ylabel("val segm AP50 per category")
-    c.set_ylim(0, 1)
-    if cats:
-        c.legend(fontsize=7)
-    c.grid(alpha=0.3)
-    fig.tight_layout()
-    atomic_write(path, lambda p: fig.savefig(p, dpi=100))
-    plt.close(fig)
 
 
 def _dist_env() -> tuple[int, int, int]:
@@ -361,23 +321,8 @@ def _train(cfg, dataset, out, resume, ckpt, device, rank, world, per_rank, train
             seg = (record.get("val") or {}).get("segm", {}).get("AP")
             is_best = seg is not None and seg > best
             best = max(best, seg) if seg is not None else best
-            ck = {
-                "format": CHECKPOINT_FORMAT,
-                "model": model.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict(),
-                "scaler": scaler.state_dict() if scaler is not None else {},
-                "epoch": epoch + 1,
-                "step": step,
-                "model_config": cfg.model.to_dict(),
-                "train_config": to_dict(cfg),
-                "categories": categories,
-                "family": train_ds.split.family,
-                "task": cfg.data.task,
-                "input": {"encoding": "depth_u8", "p_min_m": train_ds.split.p_min_m,
-                          "p_max_m": train_ds.split.p_max_m, "channels": cfg.data.channels},
-                "metrics": {"last": record.get("val") or {}, "best_segm_AP": best, "history": history},
-            }
+            ck = _checkpoint(model, optimizer, scheduler, scaler, cfg, train_ds.split, categories, record,
+                             best, history)
             _save(ck, out / "last.pt")
             if cfg.keep_checkpoints == "all":
                 _save(ck, out / f"epoch_{epoch + 1:03d}.pt")
@@ -385,15 +330,7 @@ def _train(cfg, dataset, out, resume, ckpt, device, rank, world, per_rank, train
                 _save(ck, out / "best.pt")
             write_text(out / "metrics.jsonl", "".join(json.dumps(h, sort_keys=True) + "\n" for h in history))
             plot_curves(history, out / "curves.png")
-            if tb is not None:
-                tb.add_scalar("train/loss", stats["loss"], epoch + 1)
-                for iou in ("segm", "bbox"):
-                    if record.get("val"):
-                        tb.add_scalar(f"val/{iou}_AP", record["val"][iou]["AP"] or 0.0, epoch + 1)
-            v = record.get("val") or {}
-            log.info("epoch %d/%d loss %.4f %.2f img/s data wait %.1f%% | val segm AP %s AP50 %s",
-                     epoch + 1, cfg.epochs, stats["loss"], stats["images_per_s"], 100 * stats["data_wait_share"],
-                     _fmt(v.get("segm", {}).get("AP")), _fmt(v.get("segm", {}).get("AP50")))
+            _log_epoch(tb, record, cfg.epochs)
         if ddp:
             dist.barrier()
     if tb is not None:
@@ -403,3 +340,37 @@ def _train(cfg, dataset, out, resume, ckpt, device, rank, world, per_rank, train
 
 def _fmt(x) -> str:
     return "-" if x is None else f"{x:.3f}"
+
+
+def _checkpoint(model, optimizer, scheduler, scaler, cfg, split, categories, record, best, history) -> dict:
+    """What last.pt holds: the states to resume and what export and evaluation read."""
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "scaler": scaler.state_dict() if scaler is not None else {},
+        "epoch": record["epoch"],
+        "step": record["step"],
+        "model_config": cfg.model.to_dict(),
+        "train_config": to_dict(cfg),
+        "categories": categories,
+        "family": split.family,
+        "task": cfg.data.task,
+        "input": {"encoding": "depth_u8", "p_min_m": split.p_min_m, "p_max_m": split.p_max_m,
+                  "channels": cfg.data.channels},
+        "metrics": {"last": record.get("val") or {}, "best_segm_AP": best, "history": history},
+    }
+
+
+def _log_epoch(tb, record: dict, epochs: int) -> None:
+    """One log line an epoch, and the TensorBoard scalars when it is installed."""
+    stats, v = record["train"], record.get("val") or {}
+    if tb is not None:
+        tb.add_scalar("train/loss", stats["loss"], record["epoch"])
+        for iou in ("segm", "bbox"):
+            if v:
+                tb.add_scalar(f"val/{iou}_AP", v[iou]["AP"] or 0.0, record["epoch"])
+    log.info("epoch %d/%d loss %.4f %.2f img/s data wait %.1f%% | val segm AP %s AP50 %s",
+             record["epoch"], epochs, stats["loss"], stats["images_per_s"], 100 * stats["data_wait_share"],
+             _fmt(v.get("segm", {}).get("AP")), _fmt(v.get("segm", {}).get("AP50")))
