@@ -133,6 +133,10 @@ class EstimatorConfig:
     # top-face inliers of the RANSAC plane giving G's approach (and the long axis)
     approach_inlier_m: float = 0.002
     same_object_fraction: float = 0.5  # object_recog: share of a region inside the object mask
+    # a grasping region whose nearest point (3D) is farther than this from a hole's ring
+    # (action_assist) is not that ring's part: a bar lying over a neighbour's ring touches it
+    # in the image only, a rod thickness above it. No pair there; null = eq. 2 alone
+    max_pair_gap_m: float | None = 0.002
     # action regions seen more obliquely than this (normal vs viewing ray) are left out:
     # their planes and hole centres are unreliable (the paper's most common failure)
     max_tilt_deg: float = 60.0
@@ -204,6 +208,8 @@ class EstimatorConfig:
             raise ValueError("min_region_px: must be >= 1")
         if not 0 < self.max_tilt_deg <= 90:
             raise ValueError("max_tilt_deg: must be in (0, 90] (90 = keep every region)")
+        if self.max_pair_gap_m is not None and not self.max_pair_gap_m > 0:
+            raise ValueError("max_pair_gap_m: must be > 0 (metres), or null for no limit")
         if not 0 < self.same_object_fraction <= 1:
             raise ValueError("same_object_fraction: must be in (0, 1]")
 

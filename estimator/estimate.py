@@ -34,7 +34,6 @@ from funcbin.estimator.grasp import (
     clear_grasp,
     covered_fraction,
 )
-from funcbin.estimator.graspability import GraspPeak
 from funcbin.estimator.regions import Region, bbox_of, crop_cloud
 
 log = logging.getLogger(__name__)
@@ -127,69 +126,90 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
             "masks: no action region: no action_assist ring encloses a hole and no action mask "
             f"of classes {sorted(cfg.action_classes) or 'any'}; A needs one"
         )
-    from scipy.spatial import cKDTree
-
-    trees = [cKDTree(g.edge if len(g.edge) else g.points) for g in grasping]
-    boxes = np.array([[t.mins, t.maxes] for t in trees])  # (G, 2, 3)
     use_obj = bool(objects) and w.w3 != 0
     obj_g = [_object_of(g, objects, cfg.same_object_fraction) for g in grasping] if use_obj else None
-    peaks: dict[int, GraspPeak | None] = {}
-    hints: dict[int, tuple | None] = {}
+    peaks: dict[int, tuple] = {}
     cands = []
     batch = list(enumerate(action))
     while batch:
-        for j, x in batch:
-            obj_x = _object_of(x, objects, cfg.same_object_fraction) if use_obj else None
-            x_pts = x.edge if len(x.edge) else x.points
-            # eq. 2 over every grasping region y; the nearest-point search runs nearest
-            # first and stops once a region's best possible score (its bounding boxes'
-            # distance) cannot beat the best so far
-            lb = box_distances(x_pts, boxes)
-            order = np.argsort(lb, kind="stable") if w.w2 > 0 else np.arange(len(grasping))
-            scores = np.full(len(grasping), -np.inf)
-            best = -np.inf
-            for i in order:
-                y = grasping[i]
-                if w.w2 > 0 and max(w.w1, 0) + w.w2 * (1 - lb[i]) + max(w.w3, 0) < best:
-                    break
-                _, _, dist = geometry.nearest_points(x_pts, None, trees[i])
-                same = obj_g is not None and obj_x is not None and obj_g[i] == obj_x
-                scores[i] = geometry.pair_score(x.normal, y.normal, dist, same, w.w1, w.w2, w.w3)
-                best = max(best, scores[i])
-            i = int(np.argmax(scores))
+        for j, x, i, score in _pairs(batch, grasping, objects if use_obj else None, obj_g, K, cfg):
             if i not in peaks:
                 g = grasping[i]
-                hints[i] = across_jaw(g.points, K, cfg)
-                peaks[i] = clear_grasp(depth, K, g.mask, cfg, g.bbox, hints[i], T_world_cam, keep)
+                peaks[i] = clear_grasp(depth, K, g.mask, cfg, g.bbox, across_jaw(g.points, K, cfg), T_world_cam, keep)
             peak, G = peaks[i]
             if peak is None:
                 log.debug("action region %d: its grasping region %d has no graspable position", j, i)
                 continue
-            y = grasping[i]
-            part = y.part_id
-            if part is None and obj_g is not None and obj_g[i] is not None:
-                part = objects[obj_g[i]].get("part_id")
-            # the part's mask: its object mask where object recognition gives it, else the
-            # grasping region and the action region's ring
-            whole = objects[obj_g[i]]["mask"] if obj_g is not None and obj_g[i] is not None else y.mask | x.support
-            cands.append(
-                {
-                    "_covered": covered_fraction(whole, depth, K, cfg),
-                    "_open_ring": bool(x.extra.get("open_ring")),
-                    "G": dict(G),
-                    "A": action_params(x.action_point, T_world_cam),
-                    "pair_score": round(float(scores[i]), 6),
-                    "grasp_confidence": round(float(peak.confidence), 6),
-                    "grasping_index": y.index,
-                    "action_index": x.index,
-                    "part_id": part,
-                }
-            )
+            cands.append(_candidate(x, grasping[i], obj_g[i] if obj_g is not None else None, objects, peak, G,
+                                    score, depth, K, cfg, T_world_cam))
         batch = []
         if fallback and not any(c["G"]["_path_hits"] == 0 for c in cands):
             batch = list(enumerate(from_hole_masks(pending, depth, K, cfg), start=len(action)))
             fallback = False
     return cands
+
+
+def _pairs(batch, grasping, objects, obj_g, K, cfg) -> list[tuple[int, Region, int, float]]:
+    """(action index, action region, grasping index, SC) of each action region's grasping
+    region: the one maximising eq. 2; for a hole in a ring, among those within
+    ``max_pair_gap_m`` of the ring beyond pixel adjacency (none there: no pair). A one-to-one assignment of holes to bars was measured and lost
+    (docs/experiments/2026-12-17-pairing-gap.md)."""
+    from scipy.spatial import cKDTree
+
+    w = cfg.weights
+    trees = [cKDTree(g.edge if len(g.edge) else g.points) for g in grasping]
+    boxes = np.array([[t.mins, t.maxes] for t in trees])  # (G, 2, 3)
+    S = np.full((len(batch), len(grasping)), -np.inf)
+    for r, (_, x) in enumerate(batch):
+        # a ring and the bar it grows from are one surface; other action regions (a bolt's
+        # shank under its head) may meet their grasping region across a step
+        # shank, under its head) may meet their grasping region across a step. Outlines
+        # of adjoining regions lie a pixel apart: the gap is counted beyond 1.5 pixels
+        gap = np.inf
+        if cfg.max_pair_gap_m is not None and x.extra.get("ring"):
+            gap = float(cfg.max_pair_gap_m) + 1.5 * float(np.median(x.edge[:, 2] if len(x.edge) else x.points[:, 2])) / K[0, 0]
+        obj_x = _object_of(x, objects, cfg.same_object_fraction) if objects is not None else None
+        x_pts = x.edge if len(x.edge) else x.points
+        # eq. 2 over every grasping region y; the nearest-point search runs nearest first
+        # and stops once a region's best possible score (its bounding boxes' distance)
+        # cannot beat the best so far, or once its boxes are farther than the gap
+        lb = box_distances(x_pts, boxes)
+        order = np.argsort(lb, kind="stable") if w.w2 > 0 else np.arange(len(grasping))
+        best = -np.inf
+        for i in order:
+            if lb[i] > gap:
+                break
+            if w.w2 > 0 and max(w.w1, 0) + w.w2 * (1 - lb[i]) + max(w.w3, 0) < best:
+                break
+            _, _, dist = geometry.nearest_points(x_pts, None, trees[i])
+            if dist > gap:
+                continue
+            same = obj_g is not None and obj_x is not None and obj_g[i] == obj_x
+            S[r, i] = geometry.pair_score(x.normal, grasping[i].normal, dist, same, w.w1, w.w2, w.w3)
+            best = max(best, S[r, i])
+    chosen = {r: int(np.argmax(S[r])) for r in range(len(batch)) if np.isfinite(S[r]).any()}
+    return [(batch[r][0], batch[r][1], i, float(S[r, i])) for r, i in sorted(chosen.items())]
+
+
+def _candidate(x, y, obj, objects, peak, G, score, depth, K, cfg, T_world_cam) -> dict:
+    """One candidate of the function method: G on grasping region ``y``, A of action region ``x``."""
+    part = y.part_id
+    if part is None and obj is not None:
+        part = objects[obj].get("part_id")
+    # the part's mask: its object mask where object recognition gives it, else the
+    # grasping region and the action region's ring
+    whole = objects[obj]["mask"] if obj is not None else y.mask | x.support
+    return {
+        "_covered": covered_fraction(whole, depth, K, cfg),
+        "_open_ring": bool(x.extra.get("open_ring")),
+        "G": dict(G),
+        "A": action_params(x.action_point, T_world_cam),
+        "pair_score": round(float(score), 6),
+        "grasp_confidence": round(float(peak.confidence), 6),
+        "grasping_index": y.index,
+        "action_index": x.index,
+        "part_id": part,
+    }
 
 
 def _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep=None):

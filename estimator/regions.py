@@ -217,5 +217,5 @@ def hole_region(
         part_id=part_id,
         score=score,
         action_point=ap,
-        extra={"hole_radius_m": radius},
+        extra={"hole_radius_m": radius, "ring": True},  # A from a ring (action_assist)
     )

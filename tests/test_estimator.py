@@ -585,3 +585,27 @@ def test_graspability_refuses_wrong_shapes_and_units():
     for d, m, msg in cases:
         with pytest.raises(UserError, match=re.escape(msg)):
             graspability_peaks(d, K, m, cfg.gripper, cfg.graspability)
+
+
+def test_a_bar_lying_over_a_neighbours_ring_is_not_paired_with_its_hole():
+    # rod 2 lies on top (17 mm nearer), its bar across the big ring of rod 1, whose own
+    # bar the model missed: in the image the only bar touching that ring is rod 2's
+    r1 = S.FlatRod((-0.05, 0.0), 0.0, 0.785)
+    r2 = S.FlatRod((-0.12, -0.05), 0.0, 0.768)
+    depth, inst, lab, masks, objects = _scene([r1, r2])
+    masks = [m for m in masks if not (m["part_id"] == 1 and m["function"] == "grasping")]
+
+    def pairs(cfg):
+        out = []
+        for c in estimate(depth, K, masks, cfg)["candidates"]:
+            owner, dist = _hole_owner(np.array(c["A"]["position_cam"]), [r1, r2])
+            out.append((owner if dist < 5e-3 else None, int(inst[_pixel(c["G"]["position_cam"])])))
+        return out
+
+    # eq. 2 alone pairs rod 1's hole with rod 2's bar, a rod thickness above the ring
+    assert (1, 2) in pairs(EstimatorConfig(max_pair_gap_m=None))
+    # with the gap rule rod 1's hole has no bar; rod 2's own hole keeps its pair
+    kept = pairs(EstimatorConfig())
+    assert kept and all(p == (2, 2) for p in kept)
+    with pytest.raises(ValueError, match="max_pair_gap_m"):
+        EstimatorConfig(max_pair_gap_m=0.0)

@@ -34,6 +34,7 @@ min_region_px: 30         # smaller regions (and holes) are ignored
 plane_inlier_m: 0.003     # ring top-face inliers for the hole's plane and circle fit
 approach_inlier_m: 0.002  # top-face inliers of the RANSAC plane giving G's approach and long axis
 same_object_fraction: 0.5 # object_recog: share of a region inside one object mask
+max_pair_gap_m: 0.002     # no pair where the grasping region is farther (3D, beyond 1.5 px) from the hole's ring: a bar lying over a neighbour's ring; null = eq. 2 alone
 max_tilt_deg: 60.0        # action regions seen more obliquely (normal vs view ray) are left out
 action_from_masks: false  # true: hole masks where no ring encloses a hole (a model filling it in) become action regions
 open_ring_fallback: true  # without action_from_masks: such holes (a ring occluded across) still give candidates, after every closed-ring one
