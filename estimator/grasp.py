@@ -56,8 +56,18 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
     ``jaw_hint``: the across-the-long-axis jaw direction (camera frame) the peak was
     computed for; None (or a fallback peak): the jaw is the peak's image angle.
     """
-    from scipy.spatial.transform import Rotation
+    pos, n, px = _top_face(peak, region_mask, depth, K, cfg)
+    approach = -n  # from the gripper into the part
+    jaw, img_jaw = _jaw_axes(peak, px, pos, n, K, jaw_hint)
+    approach, insertion, hits, tilt = _clear_approach(peak, pos, approach, jaw, depth, K, cfg, T_world_cam)
+    turn = squaring_turn(approach, jaw, jaw_hint) if peak.fallback else 0.0
+    shift = float(peak.shift_m) * float(img_jaw @ jaw)  # along the output jaw axis
+    return _grasp_dict(peak, pos, approach, jaw, insertion, turn, shift, tilt, hits, cfg, T_world_cam)
 
+
+def _top_face(peak: GraspPeak, region_mask, depth, K, cfg) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """(G on the region's top face, the face normal toward the camera, G's pixel (col,
+    row) on the region) at the peak."""
     col, row = peak.px
     z_ref = float(depth[row, col]) or peak.tip_depth_m
     # the local normal uses the region within half the opening of G: crop just that
@@ -78,12 +88,17 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
     near = pts[np.linalg.norm(pts - pos, axis=1) <= max(cfg.gripper.opening_m / 2, 0.01)]
     # the top face only (RANSAC): a bar's visible side walls would tilt a plain fit
     c_top, n, _ = geometry.fit_plane_ransac(near if len(near) >= 6 else pts, cfg.approach_inlier_m)
-    approach = -n  # from the gripper into the part
     # G on the top face through the (sub-pixel) grasp centre
     on_top = geometry.intersect_plane(geometry.pixel_rays([peak.u], [peak.v], K), c_top, n)[0]
     if np.isfinite(on_top).all() and np.linalg.norm(on_top - pos) < 0.02:
         pos = on_top
+    return pos, n, (col, row)
+
+
+def _jaw_axes(peak: GraspPeak, px, pos, n, K, jaw_hint) -> tuple[np.ndarray, np.ndarray]:
+    """(the output jaw axis, the peak's image jaw direction at pixel ``px``), both on the top face."""
     # the peak's image jaw direction on the top face (the sign of the peak's shift_m)
+    col, row = px
     d = np.array([np.cos(peak.jaw_angle_rad), np.sin(peak.jaw_angle_rad)])
     uv = np.array([col + 0.5, row + 0.5])
     ends = np.vstack([uv - 5 * d, uv + 5 * d])
@@ -97,43 +112,50 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
         jaw = img_jaw.copy()
     jaw -= (jaw @ n) * n
     jaw /= np.linalg.norm(jaw)
-    # how deep past G the tips go: Graspability's tip depth, kept tip_clearance_m above
-    # the highest surface under the fingers (depth along the view, a bound along the approach)
+    if jaw[0] < -1e-9 or (abs(jaw[0]) <= 1e-9 and jaw[1] < 0):
+        jaw = -jaw  # the jaws are symmetric: one sign, for stable output
+    return jaw, img_jaw
+
+
+def _clear_approach(peak: GraspPeak, pos, approach, jaw, depth, K, cfg, T_world_cam):
+    """(approach, insertion_m, path hits, tilt deg): along the face normal, or tilted about
+    the jaw axis by the least of ``reorient_deg`` whose 3D path is clear."""
     gr = cfg.gripper
 
     def insertion_for(a) -> float:
-        # a leaning approach tilts the pads: their lower corners reach below the tips' centre
+        # how deep past G the tips go: Graspability's tip depth, kept tip_clearance_m above
+        # the highest surface under the fingers (depth along the view, a bound along the
+        # approach); a leaning approach tilts the pads: their lower corners reach below
         sin_t = float(np.sqrt(max(0.0, 1.0 - min(1.0, abs(float(a[2]))) ** 2)))
         corner = 0.5 * float(np.hypot(gr.finger_thickness_m, gr.finger_width_m)) * sin_t
         tip = min(peak.free_depth_m - gr.tip_clearance_m - corner, peak.tip_depth_m)
         return max(tip - float(pos[2]), gr.min_insertion_m)
 
     insertion = insertion_for(approach)
-    if jaw[0] < -1e-9 or (abs(jaw[0]) <= 1e-9 and jaw[1] < 0):
-        jaw = -jaw  # the jaws are symmetric: one sign, for stable output
-    hits = 0
-    tilt = 0.0
-    if cfg.path_check:
-        def hits_for(a, ins) -> int:
-            pts = gripper_points(pos + ins * a, a, jaw, cfg.gripper.opening_m, gr, cfg.pre_grasp_m)
-            return path_hits(pts, depth, K, cfg, T_world_cam)
+    if not cfg.path_check:
+        return approach, insertion, 0, 0.0
 
-        hits = hits_for(approach, insertion)
-        # a blocked path (a bin wall, a neighbour): the same grasp approached tilted about
-        # the jaw axis -- the pads still close across the bar, their faces still parallel
-        # to its sides -- the least tilt whose path is clear
-        for deg in sorted({abs(float(d)) for d in cfg.reorient_deg if d}) if hits else ():
-            done = False
-            for sgn in (1.0, -1.0):
-                a = _rotate(approach, jaw, np.radians(sgn * deg))
-                ins = insertion_for(a)
-                if hits_for(a, ins) == 0:
-                    approach, insertion, hits, tilt, done = a, ins, 0, sgn * deg, True
-                    break
-            if done:
-                break
-    turn = squaring_turn(approach, jaw, jaw_hint) if peak.fallback else 0.0
-    shift = float(peak.shift_m) * float(img_jaw @ jaw)  # along the output jaw axis
+    def hits_for(a, ins) -> int:
+        pts = gripper_points(pos + ins * a, a, jaw, gr.opening_m, gr, cfg.pre_grasp_m)
+        return path_hits(pts, depth, K, cfg, T_world_cam)
+
+    hits = hits_for(approach, insertion)
+    # a blocked path (a bin wall, a neighbour): the same grasp approached tilted about the
+    # jaw axis -- the pads still close across the bar, their faces still parallel to its
+    # sides -- the least tilt whose path is clear
+    for deg in sorted({abs(float(d)) for d in cfg.reorient_deg if d}) if hits else ():
+        for sgn in (1.0, -1.0):
+            a = _rotate(approach, jaw, np.radians(sgn * deg))
+            ins = insertion_for(a)
+            if hits_for(a, ins) == 0:
+                return a, ins, 0, sgn * deg
+    return approach, insertion, hits, 0.0
+
+
+def _grasp_dict(peak: GraspPeak, pos, approach, jaw, insertion, turn, shift, tilt, hits, cfg, T_world_cam) -> dict:
+    """G as the estimate JSON writes it, with the private ranking keys."""
+    from scipy.spatial.transform import Rotation
+
     R_cam = np.column_stack([jaw, np.cross(approach, jaw), approach])
     out = {
         "position_cam": _r(pos),

@@ -171,23 +171,7 @@ def hole_region(
     top = np.zeros_like(ring_c)
     top[ring_c] = inl
 
-    # the hole plus whatever non-top pixels join it (the bore wall, and pixels without a
-    # measurement: a sensor drops those at the rim's depth jump): its rim is the top's
-    # inner edge
-    inner = ((ring_all & ~top) | h_c).astype(np.uint8)
-    _, lab = cv2.connectedComponents(inner, connectivity=8)
-    ids = np.unique(lab[h_c])
-    inner_m = np.isin(lab, ids[ids > 0])
-    k3 = np.ones((3, 3), np.uint8)
-    valid_c = depth[sl] > 0
-    bore = inner_m & valid_c & ~h_c  # measured, off the top face, joined to the hole
-    # top pixels next to the bore wall (a tilted ring), and ring pixels right next to
-    # the hole -- by label, measured or not (a sensor drops the depth at the rim's
-    # jump) -- unless they belong to the bore wall or its dropped far edge
-    near_bore = cv2.dilate(bore.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    by_hole = ring_all & (cv2.dilate(h_c.astype(np.uint8), k3) > 0) & ~bore
-    by_hole &= valid_c | ~near_bore
-    rim = by_hole | (top & (cv2.dilate(bore.astype(np.uint8), k3) > 0))
+    rim = _hole_rim(h_c, ring_all, top, depth[sl] > 0)
 
     hr, hc = np.nonzero(h_c)
     hole_pts = geometry.intersect_plane(geometry.pixel_rays(hc + c0 + 0.5, hr + r0 + 0.5, K), c, n)
@@ -219,3 +203,25 @@ def hole_region(
         action_point=ap,
         extra={"hole_radius_m": radius, "ring": True},  # A from a ring (action_assist)
     )
+
+
+def _hole_rim(h_c: np.ndarray, ring_all: np.ndarray, top: np.ndarray, valid_c: np.ndarray) -> np.ndarray:
+    """The ring pixels on the hole's rim (crop): the top face's inner edge."""
+    import cv2
+
+    # the hole plus whatever non-top pixels join it (the bore wall, and pixels without a
+    # measurement: a sensor drops those at the rim's depth jump): its rim is the top's
+    # inner edge
+    inner = ((ring_all & ~top) | h_c).astype(np.uint8)
+    _, lab = cv2.connectedComponents(inner, connectivity=8)
+    ids = np.unique(lab[h_c])
+    inner_m = np.isin(lab, ids[ids > 0])
+    k3 = np.ones((3, 3), np.uint8)
+    bore = inner_m & valid_c & ~h_c  # measured, off the top face, joined to the hole
+    # top pixels next to the bore wall (a tilted ring), and ring pixels right next to
+    # the hole -- by label, measured or not (a sensor drops the depth at the rim's
+    # jump) -- unless they belong to the bore wall or its dropped far edge
+    near_bore = cv2.dilate(bore.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    by_hole = ring_all & (cv2.dilate(h_c.astype(np.uint8), k3) > 0) & ~bore
+    by_hole &= valid_c | ~near_bore
+    return by_hole | (top & (cv2.dilate(bore.astype(np.uint8), k3) > 0))
