@@ -146,36 +146,13 @@ def frame_records(
     fn_anns: list[dict] = []
     obj_anns: list[dict] = []
     stats: dict[int, dict] = {}
-    next_id = int(first_ann_id)
-
-    def ann(mask, category_id, k, name):
-        nonlocal next_id
-        rle, area, bbox = _encode(*mask, instance.shape[1], compressed)
-        a = {
-            "id": next_id, "image_id": int(image_id), "category_id": int(category_id),
-            "segmentation": rle, "area": area, "bbox": bbox, "iscrowd": 0, "part_id": int(k),
-        }
-        if name is not None:
-            a["region"] = name
-        next_id += 1
-        return a
+    width, first = instance.shape[1], int(first_ann_id)
 
     # each part's extent (transposed image), so masks are computed on crops only
     from scipy.ndimage import find_objects
 
     inst_box = find_objects(inst_t.astype(np.int32), max_label=top)
     hole_box = find_objects(hole_t.astype(np.int32), max_label=top)
-
-    def crop_mask(box, *pairs):
-        """(strip of the transposed mask over the box's image columns, first column)."""
-        cols, rows = box
-        strip = np.zeros((cols.stop - cols.start, inst_t.shape[1]), dtype=bool)
-        sel = np.ones((cols.stop - cols.start, rows.stop - rows.start), dtype=bool)
-        for arr, value in pairs:
-            sel &= arr[box] == value
-        strip[:, rows] = sel
-        return strip, cols.start
-
     for k in part_ids:
         st = {"visible_px": int(n_inst[k]), "regions": [], "holes": []}
         stats[k] = st
@@ -183,18 +160,44 @@ def frame_records(
             px = int(n_key[k * 256 + r.id + 1])
             st["regions"].append({"region": r.name, "function": r.function, "category_id": cat[r.id], "visible_px": px})
             if px >= min_px:
-                m = crop_mask(inst_box[k - 1], (inst_t, k), (reg_t, r.id + 1))
-                fn_anns.append(ann(m, cat[r.id], k, r.name))
+                m = _crop_mask(inst_box[k - 1], (inst_t, k), (reg_t, r.id + 1))
+                fn_anns.append(_ann(m, first + len(fn_anns), image_id, cat[r.id], k, r.name, width, compressed))
         for r in holes:
             px = int(n_hole[k * 256 + r.id + 1])
             st["holes"].append({"region": r.name, "category_id": cat[r.id], "visible_px": px})
             if px >= min_px:
-                m = crop_mask(hole_box[k - 1], (hole_t, k), (hreg_t, r.id + 1))
-                fn_anns.append(ann(m, cat[r.id], k, r.name))
+                m = _crop_mask(hole_box[k - 1], (hole_t, k), (hreg_t, r.id + 1))
+                fn_anns.append(_ann(m, first + len(fn_anns), image_id, cat[r.id], k, r.name, width, compressed))
     for k in part_ids:
         if stats[k]["visible_px"] >= min_px:
-            obj_anns.append(ann(crop_mask(inst_box[k - 1], (inst_t, k)), object_category_id, k, None))
+            m = _crop_mask(inst_box[k - 1], (inst_t, k))
+            obj_anns.append(_ann(m, first + len(fn_anns) + len(obj_anns), image_id, object_category_id, k, None,
+                                 width, compressed))
     return fn_anns, obj_anns, stats
+
+
+def _crop_mask(box, *pairs) -> tuple[np.ndarray, int]:
+    """(strip of the transposed mask over the box's image columns, first column): the
+    pixels of the box where every ``(array, value)`` pair holds (arrays transposed, (W, H))."""
+    cols, rows = box
+    strip = np.zeros((cols.stop - cols.start, pairs[0][0].shape[1]), dtype=bool)
+    sel = np.ones((cols.stop - cols.start, rows.stop - rows.start), dtype=bool)
+    for arr, value in pairs:
+        sel &= arr[box] == value
+    strip[:, rows] = sel
+    return strip, cols.start
+
+
+def _ann(mask, ann_id: int, image_id: int, category_id: int, k: int, name, width: int, compressed: bool) -> dict:
+    """One COCO annotation of a cropped mask (``_crop_mask``)."""
+    rle, area, bbox = _encode(*mask, width, compressed)
+    a = {
+        "id": int(ann_id), "image_id": int(image_id), "category_id": int(category_id),
+        "segmentation": rle, "area": area, "bbox": bbox, "iscrowd": 0, "part_id": int(k),
+    }
+    if name is not None:
+        a["region"] = name
+    return a
 
 
 def build(images: list[dict], annotations: list[dict], categories: list[dict]) -> dict:

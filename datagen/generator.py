@@ -162,16 +162,55 @@ class Generator:
     # -- one scene -----------------------------------------------------------------
     def scene(self, i: int) -> tuple[dict, dict, dict[str, bytes], SceneResult]:
         """Generate scene ``i``: (scene.json dict, COCO records, {file name: bytes}, result)."""
-        import cv2
 
-        from funcbin.datagen import coco, physics, sensor
-        from funcbin.depth import m_to_mm
-        from funcbin.labels import taxonomy
 
         cfg = self.cfg
         name = cfg.parts[i % len(cfg.parts)]
         a = self.assets[name]
         times = Counter()
+        bodies, attempt, rng, redraws = self._pile(a, i, times)
+        ids = {b: k + 1 for k, b in enumerate(bodies)}  # part id k >= 1 in drop order
+        initial = {ids[b]: self.sim.pose(b) for b in bodies}
+        renderer = self.renderer(a)
+        fam = a.part.family
+        object_cat = 1 + sorted({self.assets[p].part.family for p in cfg.parts}).index(fam)
+        files: dict[str, bytes] = {}
+        frames, images, fn_anns, obj_anns = [], [], [], []
+        removed: list[int] = []
+        pick_stops: Counter = Counter()
+        live = list(bodies)
+        for step in range(cfg.picking_steps + 1):
+            if step > 0:
+                why = self._pick_top(a, live, ids, removed, times)
+                if why is not None:
+                    pick_stops[why] += 1
+                    break
+            poses = {ids[b]: self.sim.pose(b) for b in live}
+            for v in range(cfg.views_per_pile):
+                fr, im, fa, oa = self._frame(i, len(frames), step, v, a, poses, removed, renderer, rng,
+                                             object_cat, times, files)
+                frames.append(fr)
+                images.append(im)
+                fn_anns += fa
+                obj_anns += oa
+        scene_json = {
+            "scene": i, "seed": [cfg.seed, i], "attempt": attempt, "part": a.part.name,
+            "part_file": a.label, "family": fam,
+            "bin": {"inner_size_m": list(cfg.bin.inner_size_m), "wall_height_m": cfg.bin.wall_height_m,
+                    "wall_thickness_m": cfg.bin.wall_thickness_m,
+                    "floor_thickness_m": cfg.bin.floor_thickness_m},
+            "parts": [{"id": k, "T_world_part": initial[k].tolist()} for k in sorted(initial)],
+            "frames": frames,
+        }
+        records = {"images": images, "functions": fn_anns, "objects": obj_anns,
+                   "redraws": dict(sorted(redraws.items())), "pick_stops": dict(sorted(pick_stops.items())),
+                   "attempts": attempt + 1}
+        result = SceneResult(i, len(frames), attempt + 1, dict(redraws), dict(pick_stops), dict(times))
+        return scene_json, records, files, result
+
+    def _pile(self, a, i: int, times: Counter):
+        """A settled pile of scene ``i`` without faults: (bodies, attempt, its rng, redraws)."""
+        cfg = self.cfg
         redraws: Counter = Counter()
         t0 = time.perf_counter()
         for attempt in range(cfg.physics.max_attempts):
@@ -188,82 +227,68 @@ class Generator:
             raise RuntimeError(f"scene {i}: no valid pile in {cfg.physics.max_attempts} attempts "
                                f"({dict(redraws)}); fewer parts, a bigger bin or physics.max_attempts")
         times["physics"] += time.perf_counter() - t0
-        ids = {b: k + 1 for k, b in enumerate(bodies)}  # part id k >= 1 in drop order
-        initial = {ids[b]: self.sim.pose(b) for b in bodies}
+        return bodies, attempt, rng, redraws
+
+    def _pick_top(self, a, live: list, ids: dict, removed: list, times: Counter) -> str | None:
+        """Take the highest part out and let the rest settle; the reason to stop, or None."""
+        from funcbin.datagen import physics
+
+        cfg = self.cfg
+        t1 = time.perf_counter()
+        top = max(live, key=lambda b: self.sim.pose(b)[2, 3])
+        removed.append(ids[top])
+        live.remove(top)
+        self.sim.remove(top)
+        _s, why = physics.settle_or_reason(self.sim, live, cfg.physics.settle,
+                                           max_steps=cfg.physics.settle.pick_max_steps)
+        if why is None:
+            why, _fig = self.faults(a, live)
+        times["physics"] += time.perf_counter() - t1
+        return why
+
+    def _frame(self, i, f, step, v, a, poses, removed, renderer, rng, object_cat, times, files):
+        """Frame ``f`` of scene ``i``: (scene.json frame, COCO image, function and object
+        annotations); its PNGs go into ``files``."""
+        import cv2
+
+        from funcbin.datagen import coco, sensor
+        from funcbin.depth import m_to_mm
+        from funcbin.labels import taxonomy
+
+        cfg = self.cfg
         K = cfg.camera.K()
         W, H = cfg.camera.width, cfg.camera.height
-        renderer = self.renderer(a)
-        fam = a.part.family
-        object_cat = 1 + sorted({self.assets[p].part.family for p in cfg.parts}).index(fam)
+        T_wc = self.camera_pose(rng)
+        t1 = time.perf_counter()
+        maps = renderer.render(poses, K, T_wc, W, H)
+        depth = sensor.apply(maps["depth_m"], maps["normal_cam"], cfg.sensor, rng, K)
+        times["render"] += time.perf_counter() - t1
+        t1 = time.perf_counter()
+        iid = image_id(i, f)
+        fa, oa, stats = coco.frame_records(maps, a.part, iid, 1, cfg.min_visible_px,
+                                           cfg.torchvision_compatible, part_ids=sorted(poses),
+                                           object_category_id=object_cat)
+        stem = f"f{f:02d}"
+        image = {"id": iid, "file_name": f"scenes/{scene_dir_name(i)}/{stem}.depth.png",
+                 "width": W, "height": H, "scene": i, "frame": f}
+        for key, arr in (("depth", m_to_mm(depth)), ("instance", maps["instance"]),
+                         ("function", maps["function"]), ("region", maps["region"]),
+                         ("hole", maps["hole"])):
+            ok, png = cv2.imencode(".png", arr)
+            if not ok:
+                raise RuntimeError(f"scene {i}: PNG encoding of {key} failed")
+            files[f"{stem}.{key}.png"] = png.tobytes()
+        T_cw = np.linalg.inv(T_wc)
         holes = [r for r in a.part.regions if r.function == "action" and r.hole is not None]
-        files: dict[str, bytes] = {}
-        frames, images, fn_anns, obj_anns = [], [], [], []
-        removed: list[int] = []
-        pick_stops: Counter = Counter()
-        live = list(bodies)
-        for step in range(cfg.picking_steps + 1):
-            if step > 0:
-                t1 = time.perf_counter()
-                top = max(live, key=lambda b: self.sim.pose(b)[2, 3])
-                removed.append(ids[top])
-                live.remove(top)
-                self.sim.remove(top)
-                _s, why = physics.settle_or_reason(self.sim, live, cfg.physics.settle,
-                                                   max_steps=cfg.physics.settle.pick_max_steps)
-                if why is None:
-                    why, _fig = self.faults(a, live)
-                times["physics"] += time.perf_counter() - t1
-                if why is not None:
-                    pick_stops[why] += 1
-                    break
-            poses = {ids[b]: self.sim.pose(b) for b in live}
-            for v in range(cfg.views_per_pile):
-                f = len(frames)
-                T_wc = self.camera_pose(rng)
-                t1 = time.perf_counter()
-                maps = renderer.render(poses, K, T_wc, W, H)
-                depth = sensor.apply(maps["depth_m"], maps["normal_cam"], cfg.sensor, rng, K)
-                times["render"] += time.perf_counter() - t1
-                t1 = time.perf_counter()
-                iid = image_id(i, f)
-                fa, oa, stats = coco.frame_records(maps, a.part, iid, 1, cfg.min_visible_px,
-                                                   cfg.torchvision_compatible, part_ids=sorted(poses),
-                                                   object_category_id=object_cat)
-                fn_anns += fa
-                obj_anns += oa
-                stem = f"f{f:02d}"
-                images.append({"id": iid, "file_name": f"scenes/{scene_dir_name(i)}/{stem}.depth.png",
-                               "width": W, "height": H, "scene": i, "frame": f})
-                for key, arr in (("depth", m_to_mm(depth)), ("instance", maps["instance"]),
-                                 ("function", maps["function"]), ("region", maps["region"]),
-                                 ("hole", maps["hole"])):
-                    ok, png = cv2.imencode(".png", arr)
-                    if not ok:
-                        raise RuntimeError(f"scene {i}: PNG encoding of {key} failed")
-                    files[f"{stem}.{key}.png"] = png.tobytes()
-                T_cw = np.linalg.inv(T_wc)
-                frames.append({
-                    "frame": f, "pick_step": step, "view": v,
-                    "camera": {"K": K.tolist(), "T_world_cam": T_wc.tolist(), "width": W, "height": H},
-                    "removed": list(removed),
-                    "parts": [self._part_record(k, poses[k], T_cw, stats.get(k), maps, holes, a, taxonomy)
-                              for k in sorted(poses)],
-                })
-                times["write"] += time.perf_counter() - t1
-        scene_json = {
-            "scene": i, "seed": [cfg.seed, i], "attempt": attempt, "part": a.part.name,
-            "part_file": a.label, "family": fam,
-            "bin": {"inner_size_m": list(cfg.bin.inner_size_m), "wall_height_m": cfg.bin.wall_height_m,
-                    "wall_thickness_m": cfg.bin.wall_thickness_m,
-                    "floor_thickness_m": cfg.bin.floor_thickness_m},
-            "parts": [{"id": k, "T_world_part": initial[k].tolist()} for k in sorted(initial)],
-            "frames": frames,
+        frame = {
+            "frame": f, "pick_step": step, "view": v,
+            "camera": {"K": K.tolist(), "T_world_cam": T_wc.tolist(), "width": W, "height": H},
+            "removed": list(removed),
+            "parts": [self._part_record(k, poses[k], T_cw, stats.get(k), maps, holes, a, taxonomy)
+                      for k in sorted(poses)],
         }
-        records = {"images": images, "functions": fn_anns, "objects": obj_anns,
-                   "redraws": dict(sorted(redraws.items())), "pick_stops": dict(sorted(pick_stops.items())),
-                   "attempts": attempt + 1}
-        result = SceneResult(i, len(frames), attempt + 1, dict(redraws), dict(pick_stops), dict(times))
-        return scene_json, records, files, result
+        times["write"] += time.perf_counter() - t1
+        return frame, image, fa, oa
 
     def _part_record(self, k, T_wp, T_cw, st, maps, holes, a, taxonomy) -> dict:
         T_cp = T_cw @ T_wp
