@@ -236,12 +236,34 @@ class Renderer:
         region = np.zeros(shape, dtype=np.uint8)
 
         # parts: Embree rays only over the union of the parts' projected convex hulls
-        # (filled by OpenCV at 1/16 px, then grown by a pixel so the cover is conservative)
+        cover, cam_vertices, boxes = self._cover(K, T_cam_world, width, height)
+        idx = np.flatnonzero(cover)
+        if self._scene is not None and len(idx):
+            self._cast(idx, t, R, a_u, b_v, width, depth, normal, instance, function, region)
+
+        maps = {
+            "depth_m": np.where(np.isfinite(depth), depth, 0.0).astype(np.float32),
+            "instance": instance,
+            "function": function,
+            "region": region,
+            "normal_cam": normal,
+        }
+        d_cam = self._camera_rays(K, width, height).reshape(height, width, 3)
+        hole, hole_region = self._holes(maps, K, T_cam_world, d_cam)
+        maps["hole"] = hole
+        maps["hole_region"] = hole_region
+        maps["silhouette_px"] = self._silhouettes(maps, cam_vertices, boxes, T_cam_world, d_cam)
+        return maps
+
+    def _cover(self, K, T_cam_world, width: int, height: int):
+        """(pixels the parts may cover, camera-frame vertices per part, image boxes per
+        part): the parts' projected convex hulls, filled by OpenCV at 1/16 px, then grown
+        by a pixel so the cover is conservative."""
         import cv2
 
         cam_vertices = {}
         boxes = {}
-        cover = np.zeros(shape, dtype=np.uint8)
+        cover = np.zeros((height, width), dtype=np.uint8)
         for k, T_wp in self._poses.items():
             T_cp = T_cam_world @ T_wp
             pc = self.vertices @ T_cp[:3, :3].T + T_cp[:3, 3]
@@ -262,43 +284,31 @@ class Renderer:
                 else:
                     hull = cv2.convexHull(uv.astype(np.float32))
                     cv2.fillConvexPoly(cover, np.rint((hull - 0.5) * 16).astype(np.int32), 1, cv2.LINE_8, 4)
-        cover = cv2.dilate(cover, np.ones((3, 3), np.uint8)).astype(bool)
-        idx = np.flatnonzero(cover)
-        if self._scene is not None and len(idx):
-            vv, uu = np.divmod(idx, width)
-            dirs = (b_v[vv] + a_u[uu]).astype(np.float32)
-            org = np.empty((len(idx), 3), dtype=np.float32)
-            org[:] = t.astype(np.float32)
-            out = self._scene.run(org, dirs, output=1)
-            prim = out["primID"]
-            tfar = out["tfar"].astype(np.float64)
-            flat_depth = depth.reshape(-1)
-            hit = (prim >= 0) & (tfar < _MISS) & (tfar < flat_depth[idx])
-            px = idx[hit]
-            row = prim[hit]
-            flat_depth[px] = tfar[hit]
-            instance.reshape(-1)[px] = self._lut_instance[row]
-            function.reshape(-1)[px] = self._lut_function[row]
-            region.reshape(-1)[px] = self._lut_region[row]
-            # a triangle is flat: n . ray has one sign for every ray from the camera centre
-            n_cam = self._tri_normal[row] @ R
-            c_cam = (self._tri_centroid[row] - t) @ R
-            n_cam[np.einsum("ij,ij->i", n_cam, c_cam) > 0] *= -1.0
-            normal.reshape(-1, 3)[px] = n_cam
+        return cv2.dilate(cover, np.ones((3, 3), np.uint8)).astype(bool), cam_vertices, boxes
 
-        maps = {
-            "depth_m": np.where(np.isfinite(depth), depth, 0.0).astype(np.float32),
-            "instance": instance,
-            "function": function,
-            "region": region,
-            "normal_cam": normal,
-        }
-        d_cam = self._camera_rays(K, width, height).reshape(height, width, 3)
-        hole, hole_region = self._holes(maps, K, T_cam_world, d_cam)
-        maps["hole"] = hole
-        maps["hole_region"] = hole_region
-        maps["silhouette_px"] = self._silhouettes(maps, cam_vertices, boxes, T_cam_world, d_cam)
-        return maps
+    def _cast(self, idx, t, R, a_u, b_v, width, depth, normal, instance, function, region) -> None:
+        """Embree rays through the flat pixel indices ``idx``; the nearer part hits are
+        written into the maps in place."""
+        vv, uu = np.divmod(idx, width)
+        dirs = (b_v[vv] + a_u[uu]).astype(np.float32)
+        org = np.empty((len(idx), 3), dtype=np.float32)
+        org[:] = t.astype(np.float32)
+        out = self._scene.run(org, dirs, output=1)
+        prim = out["primID"]
+        tfar = out["tfar"].astype(np.float64)
+        flat_depth = depth.reshape(-1)
+        hit = (prim >= 0) & (tfar < _MISS) & (tfar < flat_depth[idx])
+        px = idx[hit]
+        row = prim[hit]
+        flat_depth[px] = tfar[hit]
+        instance.reshape(-1)[px] = self._lut_instance[row]
+        function.reshape(-1)[px] = self._lut_function[row]
+        region.reshape(-1)[px] = self._lut_region[row]
+        # a triangle is flat: n . ray has one sign for every ray from the camera centre
+        n_cam = self._tri_normal[row] @ R
+        c_cam = (self._tri_centroid[row] - t) @ R
+        n_cam[np.einsum("ij,ij->i", n_cam, c_cam) > 0] *= -1.0
+        normal.reshape(-1, 3)[px] = n_cam
 
     def _holes(self, maps, K, T_cam_world, d_cam) -> tuple[np.ndarray, np.ndarray]:
         """Pixels whose ray enters a hole's bore through the ring face nearer the camera
