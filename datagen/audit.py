@@ -21,6 +21,33 @@ from funcbin.errors import UserError
 log = logging.getLogger(__name__)
 
 
+def _pose_set(sim, boxes, parts: list[dict], verts, obj, mass, cfg) -> tuple[int, int, int, float]:
+    """One set of part poses in a fresh world: (parts below the floor, outside the bin,
+    outside but written in the bin, the largest interpenetration in m)."""
+    hx, hy = cfg.bin.inner_size_m[0] / 2, cfg.bin.inner_size_m[1] / 2
+    tol_f, tol_w = cfg.physics.floor_tol_m, cfg.physics.wall_tol_m
+    sim.reset()
+    sim.add_boxes(boxes)
+    bodies = []
+    below = outside = outside_in = 0
+    for rp in parts:
+        T = np.asarray(rp["T_world_part"], dtype=np.float64)
+        v = verts @ T[:3, :3].T + T[:3, 3]
+        if v[:, 2].min() < -tol_f:
+            below += 1
+        below_top = v[:, 2] < cfg.bin.wall_height_m - tol_w
+        out_v = np.maximum(np.abs(v[:, 0]) - hx, np.abs(v[:, 1]) - hy)
+        is_out = (abs(T[0, 3]) > hx or abs(T[1, 3]) > hy
+                  or out_v[below_top].max(initial=0.0) > tol_w
+                  or v[:, 2].min() > cfg.bin.wall_height_m)
+        outside += int(is_out)
+        outside_in += int(is_out and rp["in_bin"])
+        bodies.append(sim.add_part(obj, mass, T))
+    sim.p.performCollisionDetection(physicsClientId=sim.client)
+    pen, _ = sim.max_penetration(bodies)
+    return below, outside, outside_in, pen
+
+
 def audit(dataset_dir: str | Path, progress: bool = True) -> dict:
     """The audit report (plain values); ``ok`` is True when every check passes."""
     from tqdm import tqdm
@@ -41,7 +68,6 @@ def audit(dataset_dir: str | Path, progress: bool = True) -> dict:
     scene_ids = sorted(i for i in scene_folders(root) if i not in damaged)
     boxes = bin_boxes(cfg.bin.inner_size_m, cfg.bin.wall_height_m, cfg.bin.wall_thickness_m,
                       cfg.bin.floor_thickness_m)
-    hx, hy = cfg.bin.inner_size_m[0] / 2, cfg.bin.inner_size_m[1] / 2
     tol_f, tol_w, tol_p = cfg.physics.floor_tol_m, cfg.physics.wall_tol_m, cfg.physics.penetration_tol_m
     assets = {}
     below, outside_in, outside, n_parts, n_states, n_frames = 0, 0, 0, 0, 0, 0
@@ -71,25 +97,8 @@ def audit(dataset_dir: str | Path, progress: bool = True) -> dict:
                 states.setdefault(fr["pick_step"], fr["parts"])
             for parts in states.values():
                 n_states += 1
-                sim.reset()
-                sim.add_boxes(boxes)
-                bodies = []
-                for rp in parts:
-                    T = np.asarray(rp["T_world_part"], dtype=np.float64)
-                    v = verts @ T[:3, :3].T + T[:3, 3]
-                    n_parts += 1
-                    if v[:, 2].min() < -tol_f:
-                        below += 1
-                    below_top = v[:, 2] < cfg.bin.wall_height_m - tol_w
-                    out_v = np.maximum(np.abs(v[:, 0]) - hx, np.abs(v[:, 1]) - hy)
-                    is_out = (abs(T[0, 3]) > hx or abs(T[1, 3]) > hy
-                              or out_v[below_top].max(initial=0.0) > tol_w
-                              or v[:, 2].min() > cfg.bin.wall_height_m)
-                    outside += int(is_out)
-                    outside_in += int(is_out and rp["in_bin"])
-                    bodies.append(sim.add_part(obj, mass, T))
-                sim.p.performCollisionDetection(physicsClientId=sim.client)
-                pen, _ = sim.max_penetration(bodies)
+                b_, o_, oi_, pen = _pose_set(sim, boxes, parts, verts, obj, mass, cfg)
+                below, outside, outside_in, n_parts = below + b_, outside + o_, outside_in + oi_, n_parts + len(parts)
                 pens.append(pen)
                 if pen > worst["penetration_m"]:
                     worst = {"penetration_m": pen, "scene": i}
