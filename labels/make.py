@@ -127,6 +127,34 @@ def _wall_keys(mesh) -> dict:
     return keys
 
 
+def _merge_pieces(pieces: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vertices, faces, piece index per vertex) of extruded pieces joined into one part:
+    the walls the bar (piece 0) shares with a ring are inside the part and dropped."""
+    import trimesh
+
+    keys = [_wall_keys(m) for m in pieces]
+    drop = [set() for _ in pieces]
+    for ring in (1, 2):  # walls the bar shares with a ring are inside the part
+        for k, fids in keys[ring].items():
+            if k in keys[0]:
+                drop[ring].update(fids)
+                drop[0].update(keys[0][k])
+    verts, faces, labels = [], [], []
+    offset = 0
+    for i, m in enumerate(pieces):
+        keep = np.array([fi not in drop[i] for fi in range(len(m.faces))])
+        sub = trimesh.Trimesh(m.vertices, m.faces[keep], process=False)
+        sub.remove_unreferenced_vertices()
+        verts.append(np.asarray(sub.vertices))
+        faces.append(np.asarray(sub.faces) + offset)
+        labels.append(np.full(len(sub.vertices), i, dtype=np.int64))
+        offset += len(sub.vertices)
+    v = np.concatenate(verts)
+    f = np.concatenate(faces)
+    piece = np.concatenate(labels)
+    return v, f, piece
+
+
 def make_rod(spec: RodSpec) -> Part:
     """A connecting rod: bar (grasping) between a big-end and a small-end ring
     (action_assist), each around a hole (action, no vertices)."""
@@ -161,26 +189,7 @@ def make_rod(spec: RodSpec) -> Part:
         raise ValueError(f"{spec.name}: invalid outline")
 
     pieces = [_extrude(bar, t), _extrude(ring1, t), _extrude(ring2, t)]
-    keys = [_wall_keys(m) for m in pieces]
-    drop = [set() for _ in pieces]
-    for ring in (1, 2):  # walls the bar shares with a ring are inside the part
-        for k, fids in keys[ring].items():
-            if k in keys[0]:
-                drop[ring].update(fids)
-                drop[0].update(keys[0][k])
-    verts, faces, labels = [], [], []
-    offset = 0
-    for i, m in enumerate(pieces):
-        keep = np.array([fi not in drop[i] for fi in range(len(m.faces))])
-        sub = trimesh.Trimesh(m.vertices, m.faces[keep], process=False)
-        sub.remove_unreferenced_vertices()
-        verts.append(np.asarray(sub.vertices))
-        faces.append(np.asarray(sub.faces) + offset)
-        labels.append(np.full(len(sub.vertices), i, dtype=np.int64))
-        offset += len(sub.vertices)
-    v = np.concatenate(verts)
-    f = np.concatenate(faces)
-    piece = np.concatenate(labels)
+    v, f, piece = _merge_pieces(pieces)
 
     welded = trimesh.Trimesh(v, f, process=True)
     if not welded.is_watertight:
