@@ -250,37 +250,11 @@ def _train(cfg, dataset, out, resume, ckpt, device, rank, world, per_rank, train
                         generator=torch.Generator().manual_seed(cfg.seed), persistent_workers=False)
     val_loader = DataLoader(val_ds, batch_size=max(per_rank, 1), shuffle=False, num_workers=cfg.data.workers,
                             collate_fn=collate)
-
-    # model
-    num_classes = len(categories) + 1
-    model = build_model(cfg.model, num_classes).to(device)
+    model, net, optimizer, scheduler, scaler, amp = _model_and_optimizer(cfg, len(categories) + 1, device, world,
+                                                                         cfg.epochs * len(loader))
     ddp = world > 1
-    net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None) if ddp else model
 
-    # optimizer and schedule
-    params = [p for p in model.parameters() if p.requires_grad]
-    if cfg.optim.name == "sgd":
-        optimizer = torch.optim.SGD(params, lr=cfg.optim.lr, momentum=cfg.optim.momentum,
-                                    weight_decay=cfg.optim.weight_decay)
-    else:
-        optimizer = torch.optim.AdamW(params, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
-    total_steps = cfg.epochs * len(loader)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_lambda(cfg.optim, total_steps))
-    amp = cfg.amp and device.type == "cuda"
-    scaler = torch.amp.GradScaler("cuda") if amp else None
-
-    # resume
-    start_epoch, step, history, best = 0, 0, [], -1.0
-    if ckpt is not None:
-        model.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        scheduler.load_state_dict(ckpt["scheduler"])
-        if scaler is not None and ckpt.get("scaler"):
-            scaler.load_state_dict(ckpt["scaler"])
-        start_epoch, step = int(ckpt["epoch"]), int(ckpt["step"])
-        history = list(ckpt.get("metrics", {}).get("history", []))
-        best = float(ckpt.get("metrics", {}).get("best_segm_AP", -1.0))
-        log.info("resuming %s after epoch %d (step %d)", out, start_epoch, step)
+    start_epoch, step, history, best = _resume_state(ckpt, model, optimizer, scheduler, scaler, out)
     if start_epoch >= cfg.epochs:
         log.info("%s: already trained for %d epochs", out, start_epoch)
         return history[-1] if history else {}
@@ -336,6 +310,43 @@ def _train(cfg, dataset, out, resume, ckpt, device, rank, world, per_rank, train
     if tb is not None:
         tb.close()
     return record
+
+
+def _model_and_optimizer(cfg, num_classes: int, device, world: int, total_steps: int):
+    """(model, the module trained (DDP-wrapped when world > 1), optimizer, schedule, AMP
+    scaler or None, amp on)."""
+    import torch
+
+    model = build_model(cfg.model, num_classes).to(device)
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    params = [p for p in model.parameters() if p.requires_grad]
+    if cfg.optim.name == "sgd":
+        optimizer = torch.optim.SGD(params, lr=cfg.optim.lr, momentum=cfg.optim.momentum,
+                                    weight_decay=cfg.optim.weight_decay)
+    else:
+        optimizer = torch.optim.AdamW(params, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_lambda(cfg.optim, total_steps))
+    amp = cfg.amp and device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda") if amp else None
+    return model, net, optimizer, scheduler, scaler, amp
+
+
+def _resume_state(ckpt, model, optimizer, scheduler, scaler, out) -> tuple[int, int, list, float]:
+    """(epochs done, steps done, metrics history, best val segm AP): a checkpoint's states
+    loaded, or a fresh run's zeros."""
+    if ckpt is None:
+        return 0, 0, [], -1.0
+    model.load_state_dict(ckpt["model"])
+    optimizer.load_state_dict(ckpt["optimizer"])
+    scheduler.load_state_dict(ckpt["scheduler"])
+    if scaler is not None and ckpt.get("scaler"):
+        scaler.load_state_dict(ckpt["scaler"])
+    history = list(ckpt.get("metrics", {}).get("history", []))
+    best = float(ckpt.get("metrics", {}).get("best_segm_AP", -1.0))
+    log.info("resuming %s after epoch %d (step %d)", out, int(ckpt["epoch"]), int(ckpt["step"]))
+    return int(ckpt["epoch"]), int(ckpt["step"]), history, best
 
 
 def _fmt(x) -> str:
