@@ -11,7 +11,8 @@ from scipy.spatial.transform import Rotation
 
 from funcbin.assembly.geometry import matrix_to_pose, transform_points, unit
 from funcbin.assembly.gripper import Gripper
-from funcbin.assembly.trial import TrialResult, _Trial
+from funcbin.assembly.trial import TrialResult
+from funcbin.assembly.trial_world import TrialWorld
 
 
 def turn_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -25,7 +26,7 @@ def turn_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(axis / s * math.atan2(s, c)).as_matrix()
 
 
-def retreat(t: _Trial, res: TrialResult, T_pre: np.ndarray, gap_m: float,
+def retreat(t: TrialWorld, res: TrialResult, T_pre: np.ndarray, gap_m: float,
              put_back: np.ndarray | None = None) -> TrialResult:
     """Lower what is held back to ``put_back`` (the grasp pose) when given, open to
     ``gap_m``, back out to ``T_pre`` (unmonitored, force-bounded as always), take the gripper
@@ -59,23 +60,23 @@ def shaft_clearance(g: Gripper, T_move: np.ndarray, top: np.ndarray, radius_m: f
     return best
 
 
-def too_light(t: _Trial, load_kg: float) -> bool:
+def too_light(t: TrialWorld, load_kg: float) -> bool:
     """The wrist weighs less than ``payload_min_ratio`` parts: nothing held."""
     r = t.cfg.payload_min_ratio
     return r is not None and load_kg < r * t.part_mass_kg
 
 
-def too_heavy(t: _Trial, load_kg: float) -> bool:
+def too_heavy(t: TrialWorld, load_kg: float) -> bool:
     """The wrist weighs more than ``payload_ratio`` parts: something hangs on it."""
     r = t.cfg.payload_ratio
     return r is not None and load_kg > r * t.part_mass_kg
 
 
-def weighed(t: _Trial, load_kg: float, when: str = "") -> str:
+def weighed(t: TrialWorld, load_kg: float, when: str = "") -> str:
     return f"the wrist weighed {1000 * load_kg:.0f} g{when} (the part: {1000 * t.part_mass_kg:.0f} g)"
 
 
-def weigh(t: _Trial) -> float:
+def weigh(t: TrialWorld) -> float:
     """Hold still for ``hold_s`` and weigh: the wrist's mean vertical force over the hold
     (the arm constraint's, a wrist force sensor) as kg, less the gripper's own mass."""
     cfg, gcfg = t.cfg, t.cfg.gripper
@@ -86,17 +87,17 @@ def weigh(t: _Trial) -> float:
     return float(np.mean(fz)) / 9.81 - (gcfg.palm_mass_kg + 2 * gcfg.finger_mass_kg)
 
 
-def wrist_f(t: _Trial) -> np.ndarray:
+def wrist_f(t: TrialWorld) -> np.ndarray:
     """(3,) the force the arm holds the gripper (and its load) with, N."""
     return np.asarray(t.pb.getConstraintState(t.grip.constraint, physicsClientId=t.cid)[:3], dtype=np.float64)
 
 
-def wrist_fz(t: _Trial) -> float:
+def wrist_fz(t: TrialWorld) -> float:
     """The vertical force the arm holds the gripper (and its load) up with, N."""
     return float(wrist_f(t)[2])
 
 
-def force_insert(t: _Trial, T_in: np.ndarray) -> None:
+def force_insert(t: TrialWorld, T_in: np.ndarray) -> None:
     """Lower towards ``T_in`` as a force-controlled arm inserts: the wrist's load against
     its reading at hover is the contact force; once it exceeds ``contact_force_n`` the arm
     pushes down with ``insert_force_n`` (an admittance loop on z) while the TCP spirals
@@ -160,7 +161,7 @@ def grip_words(res: TrialResult) -> str:
 LINKS = {-1: "palm", 0: "finger", 1: "finger"}
 
 
-def path_into_cell(t: _Trial, T_pre: np.ndarray, T_grasp: np.ndarray) -> float | None:
+def path_into_cell(t: TrialWorld, T_pre: np.ndarray, T_grasp: np.ndarray) -> float | None:
     """How far along the straight approach from ``T_pre`` to ``T_grasp`` the open gripper
     (its palm and pads as boxes) first goes more than 2 mm into the bin or floor (metres; 0:
     at the pre-grasp pose), or None when the whole path is clear. The planner's check
@@ -185,3 +186,33 @@ def path_into_cell(t: _Trial, T_pre: np.ndarray, T_grasp: np.ndarray) -> float |
                         collisionShapeOrientationB=quat, physicsClientId=cid)):
                     return float(s * length)
     return None
+
+
+def carry_waypoints(T_lift: np.ndarray, T_turn: np.ndarray, T_above: np.ndarray, clear_z: float) -> list[np.ndarray]:
+    """TCP poses from the lift to above the shaft: rise, turn, over, above.
+
+    ``T_turn``: the carry's orientation where the lift ended; ``T_above``: the pose over
+    the shaft; ``clear_z``: the TCP height clear of the bin's walls. A pick-and-place
+    retreat: the TCP rises clear of the walls before it moves sideways (a part held 10 cm
+    above the floor would be dragged across a 12 cm wall), and rises before turning (the
+    turn about the vertical swings a long part's far end round, below the wall top into it).
+    """
+    T_turn = T_turn.copy()
+    T_turn[2, 3] = max(T_turn[2, 3], T_lift[2, 3], T_above[2, 3], clear_z)
+    T_over = T_above.copy()
+    T_over[2, 3] = max(T_above[2, 3], T_turn[2, 3])
+    T_rise = T_lift.copy()
+    T_rise[2, 3] = max(T_lift[2, 3], T_turn[2, 3])
+    return [T_rise, T_turn, T_over, T_above]
+
+
+def insert_depth(cfg, g: Gripper, T_top: np.ndarray, top: np.ndarray, shaft_d: float) -> float:
+    """How far below the shaft's top A is lowered. The planner knows its gripper and the
+    fixture: A goes no deeper than the gripper's links (palm and pads, as held now, the
+    spiral's reach added) clear the shaft's top (a tilted palm or a pad near the ring
+    reaches it), but at least ``insert_depth_m``. ``T_top``: the TCP with A at the top."""
+    depth = cfg.insert_depth_m + cfg.lower_extra_m
+    if cfg.shaft_clearance:
+        clear = shaft_clearance(g, T_top @ np.linalg.inv(g.pose()), top, shaft_d / 2.0 + cfg.search_radius_m + 0.002)
+        depth = max(cfg.insert_depth_m, min(depth, clear - 0.002))
+    return depth

@@ -23,11 +23,12 @@ from funcbin.assembly.geometry import (
 from funcbin.assembly.gripper import Gripper
 from funcbin.assembly.motion import (
     LINKS,
+    carry_waypoints,
     force_insert,
     grip_words,
+    insert_depth,
     path_into_cell,
     retreat,
-    shaft_clearance,
     too_heavy,
     too_light,
     turn_onto,
@@ -35,14 +36,15 @@ from funcbin.assembly.motion import (
     weighed,
     wrist_f,
 )
-from funcbin.assembly.trial import TrialResult, _Trial, assembly_hole, grip_motion, off_axis
+from funcbin.assembly.trial import TrialResult, assembly_hole, grip_motion, off_axis
+from funcbin.assembly.trial_world import TrialWorld
 
 
 class Play:
     """The motion of one trial on ``t`` (a built world) for ``estimate`` (a candidate with G
     and A) and ``look`` (the second look, or None); ``run()`` returns the result."""
 
-    def __init__(self, t: _Trial, estimate: dict | None, look=None):
+    def __init__(self, t: TrialWorld, estimate: dict | None, look=None):
         self.t, self.cfg, self.estimate, self.look_fn = t, t.cfg, estimate, look
 
     def run(self) -> TrialResult:
@@ -327,20 +329,10 @@ class Play:
             R_down = Rotation.from_euler("z", psi).as_matrix() @ R_down
         self.R_down = R_down
         self.top = np.array([t.shaft_xy[0], t.shaft_xy[1], cfg.shaft_height_m])
-        T_lift = self.T_lift
-        T_turn = self.tcp_for(transform_points(T_lift, self.A_grip))
-        T_turn[2, 3] = max(T_turn[2, 3], T_lift[2, 3])
         T_above = self.tcp_for(self.top + np.array([0, 0, cfg.carry_height_m]))
-        # a pick-and-place retreat: the TCP rises clear of the bin's walls before it moves
-        # sideways (a part held 10 cm above the floor would be dragged across a 12 cm wall)
-        T_turn[2, 3] = max(T_turn[2, 3], T_above[2, 3], self.wall_top + cfg.clear_height_m)
-        T_over = T_above.copy()
-        T_over[2, 3] = max(T_above[2, 3], T_turn[2, 3])
-        # rise before turning: the turn about the vertical swings a long part's far end round,
-        # and below the wall top it swings it into the wall
-        T_rise = T_lift.copy()
-        T_rise[2, 3] = max(T_lift[2, 3], T_turn[2, 3])
-        for T_target in (T_rise, T_turn, T_over, T_above):
+        T_turn = self.tcp_for(transform_points(self.T_lift, self.A_grip))
+        waypoints = carry_waypoints(self.T_lift, T_turn, T_above, self.wall_top + cfg.clear_height_m)
+        for T_target in waypoints:
             why = t.move(T_target, cfg.carry_speed_m_s, self._on_carry)
             if why:
                 res.reason = why
@@ -371,15 +363,7 @@ class Play:
         res.a_hover_mm = 1000.0 * off_axis(transform_points(g.pose(), self.A_grip), T_p, hole)
         res.hover_tilt_deg = math.degrees(angle_between(T_p[:3, :3] @ np.asarray(hole.axis, dtype=np.float64),
                                                         [0, 0, 1], undirected=True))
-        # the planner knows its gripper and the fixture: A goes no deeper than the gripper's
-        # links (palm and pads, as held now, the spiral's reach added) clear the shaft's top
-        # (a tilted palm or a pad near the ring reaches it), but at least insert_depth_m
-        depth = cfg.insert_depth_m + cfg.lower_extra_m
-        if cfg.shaft_clearance:
-            clear = shaft_clearance(g, self.tcp_for(top) @ np.linalg.inv(g.pose()), top,
-                                     t.shaft_d / 2.0 + cfg.search_radius_m + 0.002)
-            depth = max(cfg.insert_depth_m, min(depth, clear - 0.002))
-        T_in = self.tcp_for(top - np.array([0, 0, depth]))
+        T_in = self.tcp_for(top - np.array([0, 0, insert_depth(cfg, g, self.tcp_for(top), top, t.shaft_d)]))
         if cfg.insert_force_n is None:
             why = t.move(T_in, cfg.lower_speed_m_s, self._on_lower)
             if why == "blocked":
