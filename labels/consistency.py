@@ -75,7 +75,8 @@ RULES: dict[str, FamilyRules] = {
     ),
 }
 
-MAX_EXTENT_M = 2.0  # bigger than this: millimetres stored as metres
+MAX_EXTENT_M = 1.0  # bigger than this: not metres (a bin-picking part is under a metre)
+INCH_MAX_EXTENT = 40.0  # up to this (in file units): inches as likely as millimetres
 MIN_EXTENT_M = 0.003  # smaller than this: probably not metres either
 
 
@@ -94,13 +95,24 @@ def sanity_findings(part) -> list[Finding]:
         out.append(Finding("error", "finite", "some vertex coordinates are NaN or infinite; repair the mesh"))
         return out
     extent = float(np.ptp(v, axis=0).max())
-    if extent > MAX_EXTENT_M:
+    if extent > INCH_MAX_EXTENT:
         out.append(
             Finding(
                 "error",
                 "scale",
                 f"largest extent is {extent:.4g} m, which looks like millimetres: scale by 0.001 "
                 "(Blender: export with Scale 0.001, or set the scene unit scale)",
+            )
+        )
+    elif extent > MAX_EXTENT_M:
+        # CAD exports in inches land here: a 150 mm part is 5.9 units long
+        out.append(
+            Finding(
+                "error",
+                "scale",
+                f"largest extent is {extent:.4g} m, which looks like inches or millimetres: if the file is "
+                f"in inches (the part {extent * 25.4:.0f} mm long) scale by 0.0254, if in millimetres (the part "
+                f"{extent:.3g} mm long) scale by 0.001",
             )
         )
     elif extent < MIN_EXTENT_M:

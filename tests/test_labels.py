@@ -385,3 +385,19 @@ def test_broken_sidecars_are_user_errors(tmp_path):
         (tmp_path / "r.labels.json").write_text(text)
         with pytest.raises(UserError, match=r"r\.labels\.json: " + msg.replace("(", r"\(")):
             labels.load_part(tmp_path / "r.ply")
+
+
+@pytest.mark.parametrize("unit,factor", [("in", 0.0254), ("mm", 0.001)])
+def test_a_part_exported_in_inches_or_millimetres_gets_the_factor_that_makes_it_pass(tmp_path, unit, factor):
+    part = labels.load_part(PARTS_DIR / "rod_A.ply")
+    rgb = palette_colors(part.vertex_function)
+    v = np.asarray(part.mesh.vertices)
+    path = tmp_path / f"rod_{unit}.ply"
+    trimesh.Trimesh(v / factor, part.mesh.faces, vertex_colors=rgb, process=False).export(path)
+    with pytest.raises(UserError, match=rf"scale by {factor}") as e:
+        labels.load_part(path)
+    assert ("inches" in str(e.value).split(".ply: ", 1)[1]) == (unit == "in")
+    # the advised rescale gives back a part that checks clean
+    fixed = tmp_path / f"rod_{unit}_fixed.ply"
+    trimesh.Trimesh((v / factor) * factor, part.mesh.faces, vertex_colors=rgb, process=False).export(fixed)
+    assert not [f for f in labels.check_part(labels.load_part(fixed)) if f.level == "error"]
