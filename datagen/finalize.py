@@ -109,7 +109,37 @@ def finalize(out_dir: str | Path, cfg: DatasetConfig) -> Path:
         "splits": splits, "counts": counts,
         "encoding": {"name": "depth_u8", "p_min_m": cfg.encoding.p_min_m, "p_max_m": cfg.encoding.p_max_m},
     }
+    for line in sparse_categories(out_dir, cfg, categories, counts["frames"]):
+        log.warning("%s", line)
     return write_json(out_dir / "dataset.json", manifest)
+
+
+def sparse_categories(out_dir: Path, cfg: DatasetConfig, categories: list[dict], frames: int) -> list[str]:
+    """One line per category of the family with fewer annotations than 2 % of the frames
+    (at least 1), with the reason when its regions were seen but under ``min_visible_px``."""
+    from funcbin.datagen.io import load_scene
+
+    made, small, most = Counter(), Counter(), Counter()
+    for i in range(cfg.scenes):
+        for fr in load_scene(out_dir, i)["frames"]:
+            for part in fr["parts"]:
+                for r in list(part.get("regions", [])) + list(part.get("holes", [])):
+                    px, c = int(r["visible_px"]), int(r["category_id"])
+                    if px >= max(cfg.min_visible_px, 1):
+                        made[c] += 1
+                    elif px > 0:
+                        small[c] += 1
+                        most[c] = max(most[c], px)
+    out = []
+    for c in categories:
+        n = made[c["id"]]
+        if n >= max(1, 0.02 * frames):
+            continue
+        why = (f"; it was seen {small[c['id']]} more times under min_visible_px = {cfg.min_visible_px} (at most "
+               f"{most[c['id']]} px): lower min_visible_px, or give the camera more pixels or bring it closer"
+               if small[c["id"]] else "; no part showed it: check the part's labels (funcbin parts check)")
+        out.append(f"{out_dir}: category {c['name']!r} has {n} annotations in {frames} frames{why}")
+    return out
 
 
 def merge(out_dir: str | Path, shard_dirs: list[str | Path]) -> Path:

@@ -290,3 +290,28 @@ def test_shard_from_scheduler_environment(monkeypatch):
 
     with pytest.raises(UserError):
         pipeline.parse_shard("4/4")
+
+
+def test_a_category_under_min_visible_px_is_named_with_its_reason(cfg, straight, tmp_path, caplog):
+    import dataclasses
+    import logging
+    import shutil
+
+    from funcbin.datagen import finalize as fin
+
+    manifest = json.loads((straight / "dataset.json").read_text())
+    cats, frames = manifest["categories"], manifest["counts"]["frames"]
+    # the dataset as made (80 x 60, min_visible_px 5): the bars are annotated in plenty
+    named = {line.split("'")[1] for line in fin.sparse_categories(straight, cfg, cats, frames)}
+    assert "grasping" not in named
+    # the same frames cut at 10^6 px: every category is seen, none annotated, each named
+    # with the cut and the fix; finalize says so as a warning
+    tight = dataclasses.replace(cfg, min_visible_px=10**6)
+    lines = fin.sparse_categories(straight, tight, cats, frames)
+    assert {line.split("'")[1] for line in lines} == {c["name"] for c in cats}
+    assert all("under min_visible_px = 1000000" in line and "lower min_visible_px" in line for line in lines)
+    copy = tmp_path / "ds"
+    shutil.copytree(straight, copy)
+    with caplog.at_level(logging.WARNING, logger="funcbin.datagen.finalize"):
+        fin.finalize(copy, tight)
+    assert sum("has 0 annotations" in r.getMessage() for r in caplog.records) == len(cats)
