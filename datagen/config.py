@@ -254,7 +254,7 @@ def validate(cfg: DatasetConfig, source: str = "config") -> None:
     from funcbin.datagen import scene
 
     for name in cfg.parts:
-        load_checked_part(name, source)
+        _fits_the_bin(load_checked_part(name, source), cfg, source)
     K = cfg.camera.K()
     corners = scene.inner_floor_corners(cfg.bin.inner_size_m)
     floor_z = 0.0
@@ -273,6 +273,24 @@ def validate(cfg: DatasetConfig, source: str = "config") -> None:
     if floor_z > cfg.encoding.p_max_m:
         raise UserError(f"{source}: encoding.p_max_m: {cfg.encoding.p_max_m} m is nearer than the "
                         f"bin floor ({floor_z:.3f} m from the camera); raise it")
+
+
+def _fits_the_bin(part, cfg: DatasetConfig, source: str) -> None:
+    """Refuse, before any physics, a part that cannot lie flat in the bin's inner floor, or
+    a pile whose parts' convex hulls fill more than half the bin up to its wall top."""
+    ext = np.sort(np.ptp(np.asarray(part.mesh.vertices, dtype=np.float64), axis=0))[::-1]
+    inner = sorted((float(x) for x in cfg.bin.inner_size_m), reverse=True)
+    if ext[0] > inner[0] or ext[1] > inner[1]:
+        raise UserError(f"{source}: parts: {part.name} is {ext[0] * 1000:.0f} x {ext[1] * 1000:.0f} mm, more "
+                        f"than the bin's inner floor bin.inner_size_m {cfg.bin.inner_size_m}: give a bigger bin "
+                        "or a smaller part")
+    hull = float(part.mesh.convex_hull.volume)
+    room = inner[0] * inner[1] * float(cfg.bin.wall_height_m)
+    n = int(cfg.parts_per_scene[1])
+    if n * hull > 0.5 * room:
+        raise UserError(f"{source}: parts_per_scene: {n} of {part.name} ({n * hull * 1e3:.2f} l of convex hulls) "
+                        f"cannot settle in the bin ({room * 1e3:.2f} l up to its wall top, half of it usable): "
+                        f"fewer parts (at most {int(0.5 * room / hull)}) or a bigger bin")
 
 
 _PART_CACHE: dict[str, object] = {}

@@ -167,6 +167,8 @@ def _write_cfg(tmp_path, cfg) -> Path:
     ("splits: {train: 0.5, val: 0.2}\n", "splits"),
     ("sensor: {quant_step_m: 1.0}\n", "sensor.quant_step_m"),
     ("parts: [no_such_part]\n", "no_such_part"),
+    ("bin: {inner_size_m: [0.12, 0.10]}\n", "more than the bin's inner floor"),
+    ("parts_per_scene: [150, 190]\n", "cannot settle in the bin"),
 ])
 def test_bad_config_is_one_line_exit_2_nothing_written(tmp_path, capsys, yaml_text, expect):
     c = tmp_path / "bad.yaml"
