@@ -16,6 +16,8 @@ the stage config's for the same quantity::
       finger_length_m: 0.040        # pads below the palm
       palm_size_m: [0.12, 0.06, 0.08]   # along the closing direction, across it, along the approach
     bin: {inner_size_m: [0.40, 0.30], wall_height_m: 0.12}
+    part_density_kg_m3: 1240        # the parts' material (PLA 1240, steel 7800): the dataset's
+                                    # piles and the trials' parts weigh the same
 """
 
 from __future__ import annotations
@@ -61,6 +63,13 @@ class Cell:
     bin: CellBin = field(default_factory=CellBin)
     camera_height_m: float | None = None
     camera: dict | None = None  # funcbin.frame.read_camera's dict, once loaded
+    # the parts' material; None: each stage's own default (datagen 7800, trials 1240)
+    part_density_kg_m3: float | None = None
+
+    def __post_init__(self):
+        if self.part_density_kg_m3 is not None and not 100 <= self.part_density_kg_m3 <= 25000:
+            raise ValueError(f"part_density_kg_m3: {self.part_density_kg_m3} is not a density in kg/m^3 "
+                             "(100 .. 25000; PLA 1240, aluminium 2700, steel 7800)")
 
     def estimator_overrides(self) -> dict:
         """Estimator config keys (funcbin.estimator.config.Gripper) this cell sets."""
@@ -84,17 +93,23 @@ class Cell:
             cam["height_m"] = float(self.camera_height_m)
         if cam:
             out["camera"] = cam
+        if self.part_density_kg_m3 is not None:
+            out["physics"] = {"density_kg_m3": float(self.part_density_kg_m3)}
         return out
 
     def trials_overrides(self) -> dict:
         """Trials config keys (funcbin.assembly.config): the simulated gripper and bin, and the
         estimator's gripper through ``estimator_overrides``."""
         g = self.gripper
-        return {"trial": {"gripper": {"stroke_m": g.opening_m, "pad_width_m": g.finger_width_m,
-                                      "pad_thickness_m": g.finger_thickness_m, "pad_length_m": g.finger_length_m,
-                                      "palm_size_m": list(g.palm_size_m)}},
-                "pile": {"inner_size_m": list(self.bin.inner_size_m), "wall_height_m": self.bin.wall_height_m},
-                "estimator_overrides": self.estimator_overrides()}
+        out = {"trial": {"gripper": {"stroke_m": g.opening_m, "pad_width_m": g.finger_width_m,
+                                     "pad_thickness_m": g.finger_thickness_m, "pad_length_m": g.finger_length_m,
+                                     "palm_size_m": list(g.palm_size_m)}},
+               "pile": {"inner_size_m": list(self.bin.inner_size_m), "wall_height_m": self.bin.wall_height_m},
+               "estimator_overrides": self.estimator_overrides()}
+        if self.part_density_kg_m3 is not None:
+            out["trial"]["part_density_kg_m3"] = float(self.part_density_kg_m3)
+            out["pile"]["density_kg_m3"] = float(self.part_density_kg_m3)
+        return out
 
 
 def load_cell(path: str | Path | None) -> Cell | None:

@@ -13,6 +13,7 @@ camera_height_m: 0.72
 gripper: {opening_m: 0.11, finger_width_m: 0.03, finger_thickness_m: 0.012, finger_length_m: 0.05,
           palm_size_m: [0.14, 0.07, 0.09]}
 bin: {inner_size_m: [0.5, 0.35], wall_height_m: 0.15}
+part_density_kg_m3: 2700
 """
 
 
@@ -47,6 +48,8 @@ def test_every_stage_takes_the_cells_gripper_camera_and_bin(cell, tmp_path):
     assert (t.trial.gripper.stroke_m, t.trial.gripper.pad_width_m, list(t.trial.gripper.palm_size_m)) == \
         (0.11, 0.03, [0.14, 0.07, 0.09])
     assert t.pile.inner_size_m == [0.5, 0.35] and t.estimator_overrides["gripper"]["opening_m"] == 0.11
+    # one material: the dataset's piles and the trials' parts and piles weigh the same
+    assert d.physics.density_kg_m3 == t.trial.part_density_kg_m3 == t.pile.density_kg_m3 == 2700
 
 
 def test_a_camera_file_beside_the_cell_is_read_relative_to_it(tmp_path):
@@ -65,6 +68,7 @@ def test_a_camera_file_beside_the_cell_is_read_relative_to_it(tmp_path):
     ("camera: nowhere.yaml\n", "camera file not found"),
     ("camera: {fx: 600}\n", "camera: no intrinsics"),
     ("bin: {inner_size_m: [0.4]}\n", "bin.inner_size_m"),
+    ("part_density_kg_m3: 7.8\n", "part_density_kg_m3: 7.8"),
 ])
 def test_bad_cell_files_are_refused_with_the_key(tmp_path, text, msg):
     p = tmp_path / "cell.yaml"
