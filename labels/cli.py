@@ -22,6 +22,11 @@ def register(subparsers) -> None:
     _load_options(ck)
     ck.set_defaults(func=_check)
 
+    rl = sub.add_parser("relabel", help="take a repainted mesh's labels, keeping its sidecar's name, family and meta")
+    rl.add_argument("file", metavar="FILE", help="the repainted mesh; its .labels.json is rewritten")
+    rl.add_argument("--tolerance", type=int, default=None, help="max per-channel distance to a palette colour")
+    rl.set_defaults(func=_relabel)
+
     sh = sub.add_parser("show", help="draw a part coloured by function from a few viewpoints (PNG)")
     sh.add_argument("file", metavar="FILE")
     sh.add_argument("--out", default=None, help="PNG path (default: FILE with .png)")
@@ -50,6 +55,15 @@ def _make(args) -> int:
 
     for path in make_parts(args.out):
         print(path)
+    return 0
+
+
+def _relabel(args) -> int:
+    from funcbin.labels.partio import DEFAULT_TOLERANCE, load_part, relabel
+
+    side = relabel(args.file, DEFAULT_TOLERANCE if args.tolerance is None else args.tolerance)
+    load_part(args.file)  # the rewritten pair reads back, and passes the sanity rules
+    print(side)
     return 0
 
 

@@ -194,6 +194,7 @@ def _from_sidecar(mesh, path: Path, side: Path) -> Part:
         raise UserError(f"{side}: vertex_function values must be 0..{max(taxonomy.BY_ID)}")
     if vr.size and (vr.min() < -1 or vr.max() >= len(regions)):
         raise UserError(f"{side}: vertex_region values must be region ids 0..{len(regions) - 1}")
+    _check_paint(mesh, vf, path, side, d.get("meta") or {})
     return Part(
         name=str(d["name"]),
         family=d["family"],
@@ -203,6 +204,53 @@ def _from_sidecar(mesh, path: Path, side: Path) -> Part:
         regions=regions,
         meta=dict(d.get("meta") or {}),
     )
+
+
+def _check_paint(mesh, vf: np.ndarray, path: Path, side: Path, meta: dict) -> None:
+    """A mesh painted in the palette must agree with its sidecar: a repaint after the sidecar
+    was written would otherwise be overridden by it without a word."""
+    rgb = mesh_vertex_rgb(mesh)
+    if rgb is None:
+        return  # no paint (any mesh + a sidecar): the sidecar alone labels it
+    painted, _ = classify_colors(rgb)
+    known = painted != taxonomy.UNLABELLED
+    if known.mean() < 0.9:
+        return  # not a palette paint (a CAD export's own colours)
+    # vertices the sidecar leaves unlabelled are the sanity rules' to report
+    differ = int((known & (vf != taxonomy.UNLABELLED) & (painted != vf)).sum())
+    if differ:
+        keys = ", ".join(sorted(meta)) or "none"
+        raise UserError(f"{side}: {differ} vertices of {path.name} are painted another function than this sidecar "
+                        f"says (repainted after it was written?): `funcbin parts relabel {path}` takes the new paint "
+                        f"and keeps the sidecar's name, family and meta ({keys}); or delete the sidecar")
+
+
+def relabel(path: str | Path, tolerance: int = DEFAULT_TOLERANCE) -> Path:
+    """Labels from the mesh's paint, the sidecar's name, family and meta kept: the sidecar
+    rewritten (atomically). Returns the sidecar path."""
+    import json
+
+    from funcbin.io import dumps_json, write_text
+
+    path = Path(path)
+    side = sidecar_path(path)
+    try:
+        old = json.loads(side.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UserError(f"{side}: no readable sidecar to keep the meta of ({e}); `funcbin parts check` reads "
+                        "the paint alone") from None
+    old = old if isinstance(old, dict) else {}
+    fam = old.get("family") if old.get("family") in taxonomy.FAMILIES else None
+    new = _from_colors(read_mesh(path), path, fam, tolerance)
+    new = build_part(str(old.get("name") or new.name), new.mesh, new.vertex_function, fam or new.family,
+                     meta=dict(old.get("meta") or {}))
+    from funcbin.labels.consistency import sanity_findings
+
+    errors = [f for f in sanity_findings(new) if f.level == "error"]
+    if errors:  # the old sidecar stays as it was
+        raise UserError(f"{path}: {errors[0].message}")
+    write_text(side, dumps_json(part_to_sidecar(new)))
+    return side
 
 
 def _from_colors(mesh, path: Path, family: str | None, tolerance: int) -> Part:

@@ -6,6 +6,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pytest
 import trimesh
 
 from funcbin.cli import main
@@ -71,3 +72,31 @@ def test_make_and_show(tmp_path, capsys):
     yellow = ((px[:, 0] < 60) & (px[:, 1] > 120) & (px[:, 2] > 120)).sum()
     assert blue > 100 and yellow > 100
     assert main(["parts", "show", str(tmp_path / "none.ply")]) == 2
+
+
+def test_a_repaint_under_a_stale_sidecar_is_refused_then_relabel_keeps_the_meta(tmp_path, capsys):
+    import json
+
+    from funcbin import labels
+    from funcbin.errors import UserError
+    from funcbin.labels import taxonomy
+    from funcbin.labels.partio import palette_colors
+
+    part = labels.load_part(PARTS_DIR / "rod_A.ply")
+    side = tmp_path / "rod.labels.json"
+    shutil.copy(PARTS_DIR / "rod_A.labels.json", side)
+    before = side.read_bytes()
+    # the small-end ring repainted as bar, the vertex count unchanged
+    vf = part.vertex_function.copy()
+    ring = part.vertex_region == part.region("small_end_ring").id
+    vf[ring] = taxonomy.function_id("grasping")
+    trimesh.Trimesh(part.mesh.vertices, part.mesh.faces, vertex_colors=palette_colors(vf),
+                    process=False).export(tmp_path / "rod.ply")
+    with pytest.raises(UserError, match=rf"{int(ring.sum())} vertices of rod\.ply are painted another function"):
+        labels.load_part(tmp_path / "rod.ply")
+    assert side.read_bytes() == before  # the refusal keeps the sidecar as it was
+    assert main(["parts", "relabel", str(tmp_path / "rod.ply")]) == 0
+    back = labels.load_part(tmp_path / "rod.ply")
+    assert np.array_equal(back.vertex_function, vf)
+    old = json.loads(before)
+    assert (back.name, back.family, back.meta) == (old["name"], old["family"], old["meta"])
