@@ -83,6 +83,18 @@ MIN_EXTENT_M = 0.003  # smaller than this: probably not metres either
 # ------------------------------------------------------------------------- sanity
 
 
+def _flipped_faces(welded) -> int:
+    """How many faces are wound against the rest of their connected piece (0: consistent)."""
+    if welded.is_winding_consistent:
+        return 0
+    import trimesh
+
+    fixed = welded.copy()
+    trimesh.repair.fix_winding(fixed)
+    changed = int((np.asarray(fixed.faces) != np.asarray(welded.faces)).any(axis=1).sum())
+    return max(1, min(changed, len(welded.faces) - changed))
+
+
 def sanity_findings(part) -> list[Finding]:
     """Family-independent rules: non-empty, every vertex labelled and in a region whose
     function it has, a size that looks like metres, watertight (warning)."""
@@ -145,6 +157,14 @@ def sanity_findings(part) -> list[Finding]:
     import trimesh
 
     welded = trimesh.Trimesh(v, f, process=True)
+    flipped = _flipped_faces(welded)
+    if flipped:
+        out.append(Finding("error", "winding", f"{flipped} of {len(welded.faces)} faces are wound against their "
+                           "neighbours (flipped normals): recalculate the normals outside (Blender: Mesh > "
+                           "Normals > Recalculate Outside) and export again"))
+    elif welded.is_watertight and welded.volume < 0:
+        out.append(Finding("error", "winding", "every face points into the part (inside-out normals): flip "
+                           "the normals (Blender: Mesh > Normals > Flip) and export again"))
     if not welded.is_watertight:
         out.append(Finding("warning", "watertight", "the mesh is not watertight (after merging coincident vertices); physics treats it via convex hulls, check holes and flipped faces"))
         centre = welded.centroid

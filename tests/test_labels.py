@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -401,3 +402,17 @@ def test_a_part_exported_in_inches_or_millimetres_gets_the_factor_that_makes_it_
     fixed = tmp_path / f"rod_{unit}_fixed.ply"
     trimesh.Trimesh((v / factor) * factor, part.mesh.faces, vertex_colors=rgb, process=False).export(fixed)
     assert not [f for f in labels.check_part(labels.load_part(fixed)) if f.level == "error"]
+
+
+def test_flipped_faces_are_named_as_such():
+    part = labels.load_part(PARTS_DIR / "rod_A.ply")
+    f = np.asarray(part.mesh.faces).copy()
+    f[::2] = f[::2, ::-1]  # every other face wound the other way
+    flipped = trimesh.Trimesh(part.mesh.vertices, f, process=False)
+    bad = dataclasses.replace(part, mesh=flipped)
+    msgs = [x.message for x in labels.check_part(bad) if x.level == "error"]
+    assert any("faces are wound against their neighbours (flipped normals)" in m for m in msgs), msgs
+    everted = trimesh.Trimesh(part.mesh.vertices, np.asarray(part.mesh.faces)[:, ::-1], process=False)
+    inside_out = dataclasses.replace(part, mesh=everted)
+    assert any("inside-out" in x.message for x in labels.check_part(inside_out) if x.level == "error")
+    assert not [x for x in labels.check_part(part) if x.rule == "winding"]
