@@ -26,6 +26,7 @@ from funcbin.estimator.action import (
     regions_of,
     visible_actions,
 )
+from funcbin.estimator.candidate import Candidate, rank_key
 from funcbin.estimator.config import EstimatorConfig
 from funcbin.estimator.grasp import (
     across_jaw,
@@ -143,7 +144,7 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
             cands.append(_candidate(x, grasping[i], obj_g[i] if obj_g is not None else None, objects, peak, G,
                                     score, depth, K, cfg, T_world_cam))
         batch = []
-        if fallback and not any(c["G"]["_path_hits"] == 0 for c in cands):
+        if fallback and not any(c.path_hits == 0 for c in cands):
             batch = list(enumerate(from_hole_masks(pending, depth, K, cfg), start=len(action)))
             fallback = False
     return cands
@@ -191,7 +192,7 @@ def _pairs(batch, grasping, objects, obj_g, K, cfg) -> list[tuple[int, Region, i
     return [(batch[r][0], batch[r][1], i, float(S[r, i])) for r, i in sorted(chosen.items())]
 
 
-def _candidate(x, y, obj, objects, peak, G, score, depth, K, cfg, T_world_cam) -> dict:
+def _candidate(x, y, obj, objects, peak, G, score, depth, K, cfg, T_world_cam) -> Candidate:
     """One candidate of the function method: G on grasping region ``y``, A of action region ``x``."""
     part = y.part_id
     if part is None and obj is not None:
@@ -199,17 +200,10 @@ def _candidate(x, y, obj, objects, peak, G, score, depth, K, cfg, T_world_cam) -
     # the part's mask: its object mask where object recognition gives it, else the
     # grasping region and the action region's ring
     whole = objects[obj]["mask"] if obj is not None else y.mask | x.support
-    return {
-        "_covered": covered_fraction(whole, depth, K, cfg),
-        "_open_ring": bool(x.extra.get("open_ring")),
-        "G": dict(G),
-        "A": action_params(x.action_point, T_world_cam),
-        "pair_score": round(float(score), 6),
-        "grasp_confidence": round(float(peak.confidence), 6),
-        "grasping_index": y.index,
-        "action_index": x.index,
-        "part_id": part,
-    }
+    return Candidate.of(G, A=action_params(x.action_point, T_world_cam), pair_score=score,
+                        grasp_confidence=float(peak.confidence), grasping_index=y.index, action_index=x.index,
+                        part_id=part, covered=covered_fraction(whole, depth, K, cfg),
+                        open_ring=bool(x.extra.get("open_ring")))
 
 
 def _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep=None):
@@ -239,18 +233,9 @@ def _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep=None):
         peak, G = clear_grasp(depth, K, mask, cfg, box, hint, T_world_cam, keep)
         if peak is None:
             continue
-        cands.append(
-            {
-                "_covered": covered_fraction(mask, depth, K, cfg),
-                "G": G,
-                "A": action_params(hole.action_point, T_world_cam),
-                "pair_score": None,
-                "grasp_confidence": round(float(peak.confidence), 6),
-                "grasping_index": i,
-                "action_index": i,
-                "part_id": o.get("part_id"),
-            }
-        )
+        cands.append(Candidate.of(G, A=action_params(hole.action_point, T_world_cam), pair_score=None,
+                                  grasp_confidence=float(peak.confidence), grasping_index=i, action_index=i,
+                                  part_id=o.get("part_id"), covered=covered_fraction(mask, depth, K, cfg)))
     return cands
 
 
@@ -282,34 +267,6 @@ def action_points(depth_m, K, masks: list[dict], cfg: EstimatorConfig, T_world_c
         out.append({"position_world": T[:3, :3] @ np.asarray(p, dtype=np.float64) + T[:3, 3],
                     "normal_world": T[:3, :3] @ n})
     return out
-
-
-def rank_key(c: dict, cfg: EstimatorConfig) -> tuple:
-    """Sort key of a candidate (smaller first); pops its private ``_view_cos`` and
-    ``_path_hits`` from ``c["G"]`` and ``_covered``, ``_open_ring`` from ``c``: clear paths
-    first, among them A on a closed ring before an open one (``open_ring_fallback``), then
-    parts nothing lies over (``max_covered_fraction``), then paths along the face normal
-    before ones tilted about the jaw axis (``reorient_deg``), then squaring turns within
-    ``prefer_max_turn_deg``, then approaches within ``prefer_approach_tilt_deg`` of the
-    view, then grasp confidence, pair score, action index."""
-    v = c["G"].pop("_view_cos")
-    # the tilted gripper's 3D path through the observed surface or the bin: last of all
-    blocked = c["G"].pop("_path_hits") > 0
-    # Domae's footprint model holds for an approach along the view ray; one leaning more
-    # than prefer_approach_tilt_deg sweeps fingers and palm beside the checked
-    # footprint (into the neighbours such a part leans on): such grasps come last
-    steep = bool(v < np.cos(np.radians(cfg.prefer_approach_tilt_deg)))
-    # pads closing on a bar far off across it hold it by its edges: it turns, flips or slips
-    oblique = bool(abs(c["G"].get("turn_rad", 0.0)) > np.radians(cfg.prefer_max_turn_deg))
-    # a path cleared only by tilting the approach off the face normal (reorient_deg): after
-    # the grasps that are clear along it
-    tilted = bool(c["G"].get("reorient_deg", 0.0))
-    # a part with a neighbour lying over it: lifting it drags the neighbour or slips out
-    covered = c.pop("_covered", 0.0) > cfg.max_covered_fraction
-    # A on a hole whose ring is occluded across (open_ring_fallback): after closed rings
-    open_ring = c.pop("_open_ring", False)
-    return (blocked, open_ring, covered, tilted, oblique, steep, -c["grasp_confidence"], -(c["pair_score"] or 0.0),
-            c["action_index"])
 
 
 def estimate(
@@ -354,9 +311,7 @@ def estimate(
             cands = _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep)
     except NoEstimate as e:
         cands, reason = [], str(e)
-    keyed = [(rank_key(c, cfg), c) for c in cands]
-    keyed.sort(key=lambda kc: kc[0])
-    cands = [c for _, c in keyed]
+    cands = [c.to_json() for c in sorted(cands, key=lambda c: rank_key(c, cfg))]
     out = {"scene": scene, "frame": frame, "method": cfg.method, "masks": mask_source, "candidates": cands}
     if not cands:
         out["reason"] = reason or "no graspable candidate"

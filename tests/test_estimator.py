@@ -419,41 +419,43 @@ def test_grasp_off_the_middle_reports_how_far_the_pads_move_the_part():
 
 
 def test_rank_puts_blocked_then_tilted_then_oblique_then_leaning_grasps_after_the_rest():
+    from funcbin.estimator.candidate import Candidate, rank_key
     from funcbin.estimator.config import EstimatorConfig
-    from funcbin.estimator.estimate import rank_key
 
     cfg = EstimatorConfig()
 
     def cand(conf, hits=0, turn_deg=0.0, view_cos=1.0, idx=0, tilt=0.0):
-        return {"G": {"_view_cos": view_cos, "_path_hits": hits, "turn_rad": np.radians(turn_deg),
-                      "reorient_deg": tilt},
-                "grasp_confidence": conf, "pair_score": 1.0, "action_index": idx}
+        G = {"_view_cos": view_cos, "_path_hits": hits, "turn_rad": np.radians(turn_deg), "reorient_deg": tilt}
+        return Candidate.of(G, A={}, pair_score=1.0, grasp_confidence=conf, grasping_index=0, action_index=idx,
+                            part_id=None)
 
     cands = {"best": cand(0.9), "weak": cand(0.3, idx=1), "leaning": cand(0.95, view_cos=0.5),
              "oblique": cand(0.99, turn_deg=40.0), "turn ok": cand(0.5, turn_deg=20.0, idx=2),
              "tilted": cand(0.98, tilt=20.0), "blocked": cand(1.0, hits=3)}
     order = sorted(cands, key=lambda k: rank_key(cands[k], cfg))
     assert order == ["best", "turn ok", "weak", "leaning", "oblique", "tilted", "blocked"]
-    assert "_view_cos" not in cands["best"]["G"] and "_path_hits" not in cands["best"]["G"]
+    # what only ranks stays out of the estimate JSON
+    out = cands["best"].to_json()
+    assert "_view_cos" not in out["G"] and "_path_hits" not in out["G"] and "view_cos" not in out
 
 
 def test_rank_puts_grasps_on_covered_parts_and_open_rings_after_the_rest_but_before_blocked():
+    from funcbin.estimator.candidate import Candidate, rank_key
     from funcbin.estimator.config import EstimatorConfig
-    from funcbin.estimator.estimate import rank_key
 
     cfg = EstimatorConfig()
 
     def cand(conf, covered=0.0, open_ring=False, hits=0, tilt=0.0):
-        return {"G": {"_view_cos": 1.0, "_path_hits": hits, "turn_rad": 0.0, "reorient_deg": tilt},
-                "_covered": covered, "_open_ring": open_ring,
-                "grasp_confidence": conf, "pair_score": 1.0, "action_index": 0}
+        G = {"_view_cos": 1.0, "_path_hits": hits, "turn_rad": 0.0, "reorient_deg": tilt}
+        return Candidate.of(G, A={}, pair_score=1.0, grasp_confidence=conf, grasping_index=0, action_index=0,
+                            part_id=None, covered=covered, open_ring=open_ring)
 
     cands = {"clear": cand(0.3), "covered": cand(0.9, covered=0.1), "tilted": cand(0.8, tilt=10.0),
              "barely": cand(0.5, covered=0.01), "open ring": cand(0.99, open_ring=True),
              "blocked": cand(1.0, hits=2)}
     order = sorted(cands, key=lambda k: rank_key(cands[k], cfg))
     assert order == ["barely", "clear", "tilted", "covered", "open ring", "blocked"]
-    assert all("_covered" not in c and "_open_ring" not in c for c in cands.values())
+    assert all(not {"_covered", "_open_ring", "covered", "open_ring"} & set(c.to_json()) for c in cands.values())
     off = EstimatorConfig(max_covered_fraction=1.0)
     a, b = cand(0.9, covered=0.5), cand(0.3)
     assert rank_key(a, off) < rank_key(b, off)
