@@ -29,17 +29,15 @@ lint: $(STAMP)
 	.venv/bin/ruff check .
 
 CUDA     = $$($(PY) -c "import torch;print(int(torch.cuda.is_available()))")
-MODEL   ?= runs/export/model.pt
-OBJECTS ?= runs/export/objects.pt
+MODEL   ?= runs/export/joint.pt
 
-# both models the estimator and the trials need: function regions, then whole parts
+# the one model the estimator and the trials need: function regions and whole parts together
+# (task joint; docs/experiments/2026-12-17-joint-model.md)
 train: $(STAMP)
-	.venv/bin/funcbin train --config $$(test $(CUDA) = 1 && echo configs/train/paper.yaml || echo configs/train/cpu_small.yaml) --dataset $(DATASET) --out runs/train
-	.venv/bin/funcbin train --config $$(test $(CUDA) = 1 && echo configs/train/paper.yaml || echo configs/train/cpu_objects.yaml) --task objects --dataset $(DATASET) --out runs/train_objects
+	.venv/bin/funcbin train --config $$(test $(CUDA) = 1 && echo configs/train/paper.yaml || echo configs/train/cpu_joint.yaml) --task joint --dataset $(DATASET) --out runs/train_joint
 
 export: $(STAMP)
-	.venv/bin/funcbin export --checkpoint runs/train/last.pt --out $(MODEL) --dataset $(DATASET)
-	.venv/bin/funcbin export --checkpoint runs/train_objects/last.pt --out $(OBJECTS) --dataset $(DATASET)
+	.venv/bin/funcbin export --checkpoint runs/train_joint/last.pt --out $(MODEL) --dataset $(DATASET)
 
 # a quick smoke run (3 piles a rod): too few trials to separate the methods
 trials: $(STAMP)
@@ -47,7 +45,7 @@ trials: $(STAMP)
 
 # the paper's Tables 1 and 2: 50 piles a rod a method, on model masks, then the oracle reference
 trials-paper: $(STAMP)
-	.venv/bin/funcbin trials --config configs/trials/paper.yaml --model $(MODEL) --objects-model $(OBJECTS) --out runs/trials-paper/model
+	.venv/bin/funcbin trials --config configs/trials/paper.yaml --model $(MODEL) --out runs/trials-paper/model
 	.venv/bin/funcbin trials --config configs/trials/paper.yaml --oracle --out runs/trials-paper/oracle
 
 bench: bench-datagen bench-train bench-infer bench-estimator
