@@ -179,7 +179,9 @@ def _pairs(batch, grasping, objects, obj_g, K, cfg) -> list[tuple[int, Region, i
         best = -np.inf
         for i in order:
             if lb[i] > gap:
-                break
+                if w.w2 > 0:
+                    break  # nearest first: every region after this one is farther still
+                continue
             if w.w2 > 0 and max(w.w1, 0) + w.w2 * (1 - lb[i]) + max(w.w3, 0) < best:
                 break
             _, _, dist = geometry.nearest_points(x_pts, None, trees[i])

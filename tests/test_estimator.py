@@ -611,3 +611,20 @@ def test_a_bar_lying_over_a_neighbours_ring_is_not_paired_with_its_hole():
     assert kept and all(p == (2, 2) for p in kept)
     with pytest.raises(ValueError, match="max_pair_gap_m"):
         EstimatorConfig(max_pair_gap_m=0.0)
+
+
+def test_object_recognition_alone_pairs_every_hole_with_its_own_bar_whatever_the_mask_order():
+    # OR (w1 = w2 = 0, w3 = 1) visits the bars in mask order, not nearest first: a far bar
+    # met before a ring's own one must not end that ring's search
+    from funcbin.estimator.config import Weights
+
+    r1, r2 = S.FlatRod((-0.08, -0.05), 0.0, 0.785), S.FlatRod((0.02, 0.08), 0.0, 0.785)
+    depth, inst, lab, masks, objects = _scene([r1, r2])
+    masks = sorted(masks, key=lambda m: (m["function"] != "grasping", -m["part_id"]))  # rod 2's bar first
+    cfg = EstimatorConfig(weights=Weights(w1=0.0, w2=0.0, w3=1.0))
+    owners = set()
+    for c in estimate(depth, K, masks, cfg, objects=objects)["candidates"]:
+        owner, dist = _hole_owner(np.array(c["A"]["position_cam"]), [r1, r2])
+        assert dist < 5e-3 and inst[_pixel(c["G"]["position_cam"])] == owner
+        owners.add(owner)
+    assert owners == {1, 2}
