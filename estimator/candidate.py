@@ -66,6 +66,5 @@ def rank_key(c: Candidate, cfg) -> tuple:
     tilted = bool(c.G.get("reorient_deg", 0.0))
     # a part with a neighbour lying over it: lifting it drags the neighbour or slips out
     covered = c.covered > cfg.max_covered_fraction
-    written = c.to_json()
-    return (blocked, c.open_ring, covered, tilted, oblique, steep, -written["grasp_confidence"],
-            -(written["pair_score"] or 0.0), c.action_index)
+    return (blocked, c.open_ring, covered, tilted, oblique, steep, -round(float(c.grasp_confidence), 6),
+            -round(float(c.pair_score or 0.0), 6), c.action_index)

@@ -153,29 +153,30 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
 def _pairs(batch, grasping, objects, obj_g, K, cfg) -> list[tuple[int, Region, int, float]]:
     """(action index, action region, grasping index, SC) of each action region's grasping
     region: the one maximising eq. 2; for a hole in a ring, among those within
-    ``max_pair_gap_m`` of the ring beyond pixel adjacency (none there: no pair). A one-to-one assignment of holes to bars was measured and lost
+    ``max_pair_gap_m`` of the ring beyond pixel adjacency (none there: no pair). A
+    one-to-one assignment of holes to bars was measured and lost
     (docs/experiments/2026-12-17-pairing-gap.md)."""
     from scipy.spatial import cKDTree
 
     w = cfg.weights
     trees = [cKDTree(g.edge if len(g.edge) else g.points) for g in grasping]
     boxes = np.array([[t.mins, t.maxes] for t in trees])  # (G, 2, 3)
-    S = np.full((len(batch), len(grasping)), -np.inf)
-    for r, (_, x) in enumerate(batch):
+    out = []
+    for j, x in batch:
+        x_pts = x.edge if len(x.edge) else x.points
         # a ring and the bar it grows from are one surface; other action regions (a bolt's
-        # shank under its head) may meet their grasping region across a step
         # shank, under its head) may meet their grasping region across a step. Outlines
         # of adjoining regions lie a pixel apart: the gap is counted beyond 1.5 pixels
         gap = np.inf
         if cfg.max_pair_gap_m is not None and x.extra.get("ring"):
-            gap = float(cfg.max_pair_gap_m) + 1.5 * float(np.median(x.edge[:, 2] if len(x.edge) else x.points[:, 2])) / K[0, 0]
+            gap = float(cfg.max_pair_gap_m) + 1.5 * float(np.median(x_pts[:, 2])) / K[0, 0]
         obj_x = _object_of(x, objects, cfg.same_object_fraction) if objects is not None else None
-        x_pts = x.edge if len(x.edge) else x.points
         # eq. 2 over every grasping region y; the nearest-point search runs nearest first
         # and stops once a region's best possible score (its bounding boxes' distance)
         # cannot beat the best so far, or once its boxes are farther than the gap
         lb = box_distances(x_pts, boxes)
         order = np.argsort(lb, kind="stable") if w.w2 > 0 else np.arange(len(grasping))
+        scores = np.full(len(grasping), -np.inf)
         best = -np.inf
         for i in order:
             if lb[i] > gap:
@@ -188,10 +189,12 @@ def _pairs(batch, grasping, objects, obj_g, K, cfg) -> list[tuple[int, Region, i
             if dist > gap:
                 continue
             same = obj_g is not None and obj_x is not None and obj_g[i] == obj_x
-            S[r, i] = geometry.pair_score(x.normal, grasping[i].normal, dist, same, w.w1, w.w2, w.w3)
-            best = max(best, S[r, i])
-    chosen = {r: int(np.argmax(S[r])) for r in range(len(batch)) if np.isfinite(S[r]).any()}
-    return [(batch[r][0], batch[r][1], i, float(S[r, i])) for r, i in sorted(chosen.items())]
+            scores[i] = geometry.pair_score(x.normal, grasping[i].normal, dist, same, w.w1, w.w2, w.w3)
+            best = max(best, scores[i])
+        if np.isfinite(best):
+            i = int(np.argmax(scores))
+            out.append((j, x, i, float(scores[i])))
+    return out
 
 
 def _candidate(x, y, obj, objects, peak, G, score, depth, K, cfg, T_world_cam) -> Candidate:
