@@ -165,8 +165,8 @@ def path_into_cell(t: TrialWorld, T_pre: np.ndarray, T_grasp: np.ndarray) -> flo
     """How far along the straight approach from ``T_pre`` to ``T_grasp`` the open gripper
     (its palm and pads as boxes) first goes more than 2 mm into the bin or floor (metres; 0:
     at the pre-grasp pose), or None when the whole path is clear. The planner's check
-    against the cell's known geometry, poses ``plan_step_m`` apart (with ``cfg.plan_path``;
-    else the pre-grasp pose alone): shape queries only, nothing in the world is moved."""
+    against the cell's known geometry, poses ``plan_step_m`` apart: shape queries only,
+    nothing in the world is moved."""
     pb, cid = t.pb, t.cid
     T0_inv = np.linalg.inv(t.grip.pose())
     boxes = []
@@ -174,7 +174,7 @@ def path_into_cell(t: TrialWorld, T_pre: np.ndarray, T_grasp: np.ndarray) -> flo
         shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=list(half), physicsClientId=cid)
         boxes.append((shape, T0_inv @ T_box))  # the box in the TCP frame
     length = float(np.linalg.norm(T_grasp[:3, 3] - T_pre[:3, 3]))
-    n = 1 + int(np.ceil(length / t.cfg.plan_step_m)) if t.cfg.plan_path else 1
+    n = 1 + int(np.ceil(length / t.cfg.plan_step_m))
     for s in np.linspace(0.0, 1.0, n):
         T = T_pre.copy()
         T[:3, 3] = (1.0 - s) * T_pre[:3, 3] + s * T_grasp[:3, 3]
@@ -212,7 +212,5 @@ def insert_depth(cfg, g: Gripper, T_top: np.ndarray, top: np.ndarray, shaft_d: f
     spiral's reach added) clear the shaft's top (a tilted palm or a pad near the ring
     reaches it), but at least ``insert_depth_m``. ``T_top``: the TCP with A at the top."""
     depth = cfg.insert_depth_m + cfg.lower_extra_m
-    if cfg.shaft_clearance:
-        clear = shaft_clearance(g, T_top @ np.linalg.inv(g.pose()), top, shaft_d / 2.0 + cfg.search_radius_m + 0.002)
-        depth = max(cfg.insert_depth_m, min(depth, clear - 0.002))
-    return depth
+    clear = shaft_clearance(g, T_top @ np.linalg.inv(g.pose()), top, shaft_d / 2.0 + cfg.search_radius_m + 0.002)
+    return max(cfg.insert_depth_m, min(depth, clear - 0.002))

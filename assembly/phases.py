@@ -231,7 +231,7 @@ class Play:
     def _lifted_along(self) -> list[int]:
         t, cfg = self.t, self.cfg
         return [k for k in self.z0 if t.part_pose(k)[2, 3] - self.z0[k] > cfg.tangle_rise_m
-                and (not cfg.tangle_contact or self._dragged(k))]
+                and self._dragged(k)]
 
     def lift(self) -> TrialResult | None:
         """Lift, weigh, and look for tangled neighbours and a slipping part."""
@@ -250,7 +250,7 @@ class Play:
         heavy = too_heavy(t, load_kg)
         risen = self._lifted_along()
         self.wall_top = float(t.scene.bin["wall_height_m"]) if t.scene.bin else 0.0
-        if risen and not heavy and cfg.tangle_follow:
+        if risen and not heavy:
             # a neighbour on the part the wrist does not feel (levered up, leaning on it): the arm
             # goes on up to the carry's height with the pile still there, and holds; one that is
             # dragged along is still on the part there, one that was only levered up has fallen off

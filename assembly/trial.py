@@ -13,7 +13,7 @@ happens; the trial only watches and names the first thing that went wrong:
                             touching both pads; the robot sees the latter only when the
                             wrist weighs less than ``payload_min_ratio`` parts after the lift)
 ``tangled_lift``            another part rose with the lift (``tangle_rise_m``) and still
-                            touches the part or the gripper (``tangle_contact``), or the wrist
+                            touches the part or the gripper (dragged along), or the wrist
                             weighed more than ``payload_ratio`` parts and put it back, or
                             the wrist felt more than ``lift_force_limit_n`` during the lift
 ``slip_or_drop``            the part left a pad (or, with ``slip_tol_m``, moved beyond it in the grip)
@@ -86,7 +86,6 @@ class TrialConfig:
     timestep_s: float = 1.0 / 240.0
     solver_iterations: int = 50
     settle_s: float = 0.1  # let the pile settle on the trial's own collision shapes
-    sleep_pile: bool = True  # parts start asleep (Bullet wakes what is touched): ~same physics, faster
     part_friction: float = 0.5
     part_density_kg_m3: float = 1240.0  # the paper's rods are 3D printed (PLA)
     pre_grasp_m: float = 0.06  # start this far back along the approach axis
@@ -98,9 +97,7 @@ class TrialConfig:
     # or nudging a neighbour aside goes on, landing on one is stopped. Rounds 1-7: 50 N)
     track_tol_m: float = 0.006  # a pose the arm cannot reach within this is blocked
     # the planner checks the straight approach (poses plan_step_m apart) against the cell's
-    # known geometry (bin, floor) before the arm moves, and refuses a path into it;
-    # false: the pre-grasp pose alone (rounds 1-7; a path into a wall was met on the way)
-    plan_path: bool = True
+    # known geometry (bin, floor) before the arm moves, and refuses a path into it
     plan_step_m: float = 0.005
     close_time_s: float = 0.7
     min_gap_m: float = 0.002  # closed further than this: nothing was grasped
@@ -111,16 +108,12 @@ class TrialConfig:
     # lift or the carry is a slip; null (round 8): only one that left a pad is -- one held
     # askew is carried on, the second look re-measures A on it, and the shaft decides
     slip_tol_m: float | None = None
+    # a neighbour that rose this far counts as lifted along only while it still touches the
+    # part or the gripper at the end of the hold (dragged along); one knocked up that fell or
+    # slid away from it does not. One the wrist does not weigh (payload_ratio) is judged again
+    # once the arm has gone on up to the carry's height (clear_height_m above the wall top)
+    # with the pile still simulated, and held hold_s: one dragged along is still on it there
     tangle_rise_m: float = 0.03
-    # a neighbour that rose counts as lifted along only while it still touches the part or
-    # the gripper at the end of the hold (dragged along); one knocked up that fell or slid
-    # away from it does not. false: any neighbour that rose (rounds 1-6)
-    tangle_contact: bool = True
-    # ... and one still touching it that the wrist does not weigh (payload_ratio) is judged
-    # again once the arm has gone on up to the carry's height (clear_height_m above the wall
-    # top) with the pile still simulated, and held hold_s: a neighbour dragged along is still
-    # on it there. false: judged at the top of the lift (rounds 1-7)
-    tangle_follow: bool = True
     carry_height_m: float = 0.08  # A above the shaft top while carrying
     hover_m: float = 0.04  # A above the shaft top where the slow insertion starts (A is on the
     # ring's top face: the ring's underside, up to 2 cm lower, must clear the shaft there)
@@ -160,9 +153,6 @@ class TrialConfig:
     # the lift began is the part caught on the pile (a protective stop, as the approach's);
     # the robot stops, puts the part back, backs out and tries again. null: no check
     lift_force_limit_n: float | None = 50.0
-    # lower A no deeper than the gripper's links clear the shaft top (see run_trial's lower);
-    # False: always insert_depth_m + lower_extra_m (rounds 1-5)
-    shaft_clearance: bool = True
     gripper: GripperConfig = field(default_factory=GripperConfig)
 
     def __post_init__(self):

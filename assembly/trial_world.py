@@ -53,12 +53,12 @@ class TrialWorld:
         for pid, T in scene.poses:
             self.bodies[int(pid)] = world.add_part(cid, scene.collision_obj, mass, T,
                                                    cfg.part_friction, shape)
-            if cfg.sleep_pile:
-                b = self.bodies[int(pid)]
-                pb.changeDynamics(b, -1, activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING,
-                                  physicsClientId=cid)
-                pb.changeDynamics(b, -1, activationState=pb.ACTIVATION_STATE_SLEEP,
-                                  physicsClientId=cid)
+            # parts start asleep (Bullet wakes what is touched): the same physics, faster
+            b = self.bodies[int(pid)]
+            pb.changeDynamics(b, -1, activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING,
+                              physicsClientId=cid)
+            pb.changeDynamics(b, -1, activationState=pb.ACTIVATION_STATE_SLEEP,
+                              physicsClientId=cid)
         self.part_of_body = {b: k for k, b in self.bodies.items()}
         self.static = {self.floor, self.shaft, *self.walls}
         self.grip: Gripper | None = None

@@ -107,10 +107,6 @@ def test_an_approach_into_the_floor_is_refused_before_the_arm_moves(rod):
     along = float(res.detail.split("floor ")[1].split(" mm")[0])
     assert 25 <= along <= 40  # about where the tips reach the floor: 6 cm + 3 cm less insertion
     assert np.linalg.norm(res.pile_after[1][:3, 3] - T[:3, 3]) < 1e-3  # nothing moved
-    # without the planner's path check the arm meets the floor on the way, a collision it made
-    res = run_trial(scene, est, TrialConfig(plan_path=False))
-    assert res.reason == "approach_collision" and not res.refused
-    assert "touched the floor" in res.detail
     # a path that stays clear is not refused
     assert not run_trial(scene, _estimate([x_bar, 0.0], top, [0.0, 1.0, 0.0], a_world), TrialConfig()).refused
 
@@ -271,8 +267,6 @@ def test_a_neighbour_the_part_only_levers_up_falls_off_on_the_way_up_and_is_no_t
     pile = json.loads((Path(__file__).parent / "data" / "levered_neighbour.json").read_text())
     poses = sorted((int(k), np.asarray(T)) for k, T in pile["poses"].items())
     many = TrialScene(part, scene.collision_obj, poses, pile["bin"])
-    judged_at_lift = run_trial(many, pile["estimate"], TrialConfig(tangle_follow=False))
-    assert judged_at_lift.reason == "tangled_lift" and "lifted along: part 5" in judged_at_lift.detail
     # followed up to the carry's height it has slid off: the trial goes on
     res = run_trial(many, pile["estimate"], TrialConfig())
     assert res.reason != "tangled_lift" and "carry" in res.grip
