@@ -13,6 +13,7 @@ from funcbin.estimator.regions import (
     bbox_of,
     hole_region,
     inner_components,
+    split_at_steps,
     surface_region,
 )
 
@@ -61,9 +62,12 @@ def regions_of(depth, K, masks, cfg: EstimatorConfig):
         fn, cls = m.get("function"), m.get("region_class")
         part, score = m.get("part_id"), float(m.get("score", 1.0))
         if fn == "grasping":
-            r = surface_region(i, fn, cls, mask, depth, K, cfg.min_region_px, part, score)
-            if r is not None:
-                grasping.append(r)
+            pieces = [mask] if cfg.grasp_split_step_m is None else split_at_steps(
+                mask, depth, cfg.grasp_split_step_m, cfg.min_region_px)
+            for piece in pieces:
+                r = surface_region(i, fn, cls, piece, depth, K, cfg.min_region_px, part, score)
+                if r is not None:
+                    grasping.append(r)
         elif fn == "action_assist":
             if keep_cls and cls is not None and cls not in keep_cls:
                 continue

@@ -137,6 +137,10 @@ class EstimatorConfig:
     # (action_assist) is not that ring's part: a bar lying over a neighbour's ring touches it
     # in the image only, a rod thickness above it. No pair there; null = eq. 2 alone
     max_pair_gap_m: float | None = 0.002
+    # a grasping mask is cut where the depth steps by more than this between neighbouring
+    # pixels (a model's bar mask over two crossing bars: one lies a bar thickness over the
+    # other), each surface its own grasping region; null: masks are taken whole
+    grasp_split_step_m: float | None = None
     # action regions seen more obliquely than this (normal vs viewing ray) are left out:
     # their planes and hole centres are unreliable (the paper's most common failure)
     max_tilt_deg: float = 60.0
@@ -210,6 +214,8 @@ class EstimatorConfig:
             raise ValueError("max_tilt_deg: must be in (0, 90] (90 = keep every region)")
         if self.max_pair_gap_m is not None and not self.max_pair_gap_m > 0:
             raise ValueError("max_pair_gap_m: must be > 0 (metres), or null for no limit")
+        if self.grasp_split_step_m is not None and not self.grasp_split_step_m > 0:
+            raise ValueError("grasp_split_step_m: must be > 0 (metres), or null to take masks whole")
         if not 0 < self.same_object_fraction <= 1:
             raise ValueError("same_object_fraction: must be in (0, 1]")
 

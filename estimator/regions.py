@@ -100,6 +100,42 @@ def inner_components(mask: np.ndarray, min_px: int) -> list[np.ndarray]:
     return [f for _, _, f in out]
 
 
+def split_at_steps(mask: np.ndarray, depth: np.ndarray, step_m: float, min_px: int) -> list[np.ndarray]:
+    """``mask`` (H, W) bool cut where the depth steps by more than ``step_m`` between
+    4-neighbours: one mask drawn over two parts lying one over the other (a model's bar
+    mask across two crossing bars) becomes its surfaces. Pixels at a step go to neither
+    side; pieces under ``min_px`` pixels (the step's slivers) are dropped. Returns
+    ``[mask]`` unchanged unless at least two pieces remain, else the pieces, largest first
+    (full-size (H, W) bool)."""
+    import cv2
+
+    box = bbox_of(mask)
+    if box is None:
+        return [mask]
+    r0, r1, c0, c1 = box
+    m = mask[r0:r1, c0:c1] & (depth[r0:r1, c0:c1] > 0)
+    d = np.where(m, depth[r0:r1, c0:c1], np.nan).astype(np.float64)
+    step = np.zeros(m.shape, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        dv = np.abs(np.diff(d, axis=0)) > step_m  # nan (outside the mask) compares False
+        dh = np.abs(np.diff(d, axis=1)) > step_m
+    step[1:] |= dv
+    step[:-1] |= dv
+    step[:, 1:] |= dh
+    step[:, :-1] |= dh
+    n, lab, stats, _ = cv2.connectedComponentsWithStats((m & ~step).astype(np.uint8), connectivity=4)
+    keep = sorted((k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_px),
+                  key=lambda k: (-int(stats[k, cv2.CC_STAT_AREA]), k))
+    if len(keep) < 2:
+        return [mask]
+    out = []
+    for k in keep:
+        full = np.zeros(mask.shape, dtype=bool)
+        full[r0:r1, c0:c1] = lab == k
+        out.append(full)
+    return out
+
+
 def surface_region(index, function, region_class, mask, depth, K, min_px, part_id=None, score=1.0):
     """Region from a mask of seen surface; None when it has fewer than ``min_px`` points."""
     box = bbox_of(mask)

@@ -628,3 +628,47 @@ def test_object_recognition_alone_pairs_every_hole_with_its_own_bar_whatever_the
         assert dist < 5e-3 and inst[_pixel(c["G"]["position_cam"])] == owner
         owners.add(owner)
     assert owners == {1, 2}
+
+
+def test_a_bar_mask_over_two_crossing_bars_is_cut_at_the_depth_step():
+    # rod 2's bar lies across rod 1's bar (2 mm above it); the model drew one grasping mask
+    # over both bars: whole, one Graspability peak serves both holes and one G is on the
+    # other rod; cut at the 17 mm step, each hole pairs with its own bar
+    r1 = S.FlatRod((-0.07, 0.0), 0.0, 0.785)
+    r2 = S.FlatRod((0.03, -0.11), np.pi / 2, 0.768, length_m=0.17)
+    depth, inst, _, masks, _ = _scene([r1, r2])
+    bars = [m for m in masks if m["function"] == "grasping"]
+    merged = dict(bars[0], mask=bars[0]["mask"] | bars[1]["mask"])
+    masks = [dict(m, part_id=None) for m in [merged] + [m for m in masks if m["function"] != "grasping"]]
+
+    def pairs(step):
+        out = set()
+        for c in estimate(depth, K, masks, EstimatorConfig(grasp_split_step_m=step))["candidates"]:
+            owner, dist = _hole_owner(np.array(c["A"]["position_cam"]), [r1, r2])
+            assert dist < 1.5e-3
+            out.add((owner, int(inst[_pixel(c["G"]["position_cam"])])))
+        return out
+
+    assert len({g for _, g in pairs(None)}) == 1  # taken whole: one G for both holes
+    assert pairs(0.004) == {(1, 1), (2, 2)}
+    with pytest.raises(ValueError, match="grasp_split_step_m"):
+        EstimatorConfig(grasp_split_step_m=0.0)
+
+
+def test_split_at_steps_keeps_one_surface_whole_and_drops_slivers():
+    from funcbin.estimator.regions import split_at_steps
+
+    depth = np.full((60, 80), 0.78)
+    depth[:, :40] = 0.80 + np.linspace(0.0, 0.012, 40)[None, :]  # a tilted face: 0.3 mm a pixel
+    cols = np.arange(80)[None, :]
+    mask = np.zeros_like(depth, dtype=bool)
+    mask[10:50, 5:75] = True
+    halves = split_at_steps(mask, depth, 0.004, 30)  # a 3 cm step between columns 39 and 40
+    assert len(halves) == 2 and not (halves[0] & halves[1]).any()
+    assert [int(h.sum()) for h in halves] == [40 * 34, 40 * 34]  # each side whole, less the step's pixels
+    left = mask & (cols < 39)
+    assert len(split_at_steps(left, depth, 0.004, 30)) == 1  # the tilted face alone: not cut
+    assert (split_at_steps(left, depth, 0.004, 30)[0] == left).all()
+    sliver = mask & (cols < 42)  # a column past the step's: 40 pixels, under min_px, dropped
+    assert (split_at_steps(sliver, depth, 0.004, 60)[0] == sliver).all()
+    assert len(split_at_steps(sliver, depth, 0.004, 30)) == 2
