@@ -7,7 +7,6 @@ from __future__ import annotations
 import numpy as np
 
 from funcbin.estimator.config import EstimatorConfig
-from funcbin.estimator.geometry import rounded as _r
 from funcbin.estimator.regions import (
     Region,
     bbox_of,
@@ -16,14 +15,6 @@ from funcbin.estimator.regions import (
     split_at_steps,
     surface_region,
 )
-
-
-def action_params(point, T_world_cam):
-    out = {"position_cam": _r(point), "position_world": None}
-    if T_world_cam is not None:
-        T = np.asarray(T_world_cam, dtype=np.float64)
-        out["position_world"] = _r(T[:3, :3] @ np.asarray(point) + T[:3, 3])
-    return out
 
 
 def function_regions(depth, K, masks, cfg: EstimatorConfig):

@@ -1,9 +1,10 @@
 """A (G, A) candidate while the estimator ranks it, and the ranking key.
 
-The estimate JSON (CONTRACTS.md) holds ``Candidate.to_json()``: G and A, the pair score,
-the grasp confidence, the indices of the two regions and the part. What only ranks a
-candidate (the approach's lean, the gripper points on its path, a neighbour lying over the
-part, an open ring) are typed fields here and never reach the JSON.
+``Grasp`` and ``Action`` hold G and A as computed (numpy vectors, full float precision);
+the estimate JSON (CONTRACTS.md) holds ``Candidate.to_json()``, where they are rounded:
+G and A, the pair score, the grasp confidence, the indices of the two regions and the
+part. What only ranks a candidate (the approach's lean, the gripper points on its path, a
+neighbour lying over the part, an open ring) are typed fields here and never reach the JSON.
 """
 
 from __future__ import annotations
@@ -12,32 +13,86 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from funcbin.estimator.geometry import rounded
+
+
+def _vec(x) -> list[float] | None:
+    return None if x is None else rounded(x)
+
+
+@dataclass
+class Grasp:
+    """G (camera metres, radians): the tip centre, the jaw's image angle, the opening, how far
+    the tips go past the top face, the turn the pads give an oblique bar, how far off the
+    middle they close, the approach's tilt from the face normal (degrees), the gripper's
+    Euler angles; with T_world_cam the world position, approach and jaw axis. ``view_cos``
+    and ``path_hits`` only rank it (``rank_key``)."""
+
+    position_cam: np.ndarray
+    jaw_angle_rad: float
+    opening_m: float
+    insertion_m: float
+    turn_rad: float
+    shift_m: float
+    reorient_deg: float
+    angles_rad: np.ndarray
+    position_world: np.ndarray | None = None
+    approach_world: np.ndarray | None = None
+    jaw_axis_world: np.ndarray | None = None
+    view_cos: float = 1.0  # cos of the approach to the viewing ray
+    path_hits: int = 0  # gripper points inside matter (or outside the bin) on the approach path
+
+    def to_json(self) -> dict:
+        return {
+            "position_cam": _vec(self.position_cam),
+            "jaw_angle_rad": round(float(self.jaw_angle_rad), 6),
+            "opening_m": round(float(self.opening_m), 6),
+            "position_world": _vec(self.position_world),
+            "approach_world": _vec(self.approach_world),
+            "jaw_axis_world": _vec(self.jaw_axis_world),
+            "insertion_m": round(float(self.insertion_m), 6),
+            "turn_rad": round(float(self.turn_rad), 6),
+            "shift_m": round(float(self.shift_m), 6),
+            "reorient_deg": round(float(self.reorient_deg), 3),
+            "angles_rad": _vec(self.angles_rad),
+        }
+
+
+@dataclass
+class Action:
+    """A (metres): the action point in the camera frame, and the world frame with T_world_cam."""
+
+    position_cam: np.ndarray
+    position_world: np.ndarray | None = None
+
+    @classmethod
+    def at(cls, point, T_world_cam=None) -> Action:
+        p = np.asarray(point, dtype=np.float64)
+        if T_world_cam is None:
+            return cls(p)
+        T = np.asarray(T_world_cam, dtype=np.float64)
+        return cls(p, T[:3, :3] @ p + T[:3, 3])
+
+    def to_json(self) -> dict:
+        return {"position_cam": _vec(self.position_cam), "position_world": _vec(self.position_world)}
+
 
 @dataclass
 class Candidate:
-    G: dict  # the grasp's fields as written (estimator.grasp)
-    A: dict  # the action point's fields as written (estimator.action.action_params)
+    G: Grasp
+    A: Action
     pair_score: float | None  # eq. 2; None for the baseline
     grasp_confidence: float
     grasping_index: int
     action_index: int
     part_id: int | None
-    view_cos: float = 1.0  # cos of the approach to the viewing ray
-    path_hits: int = 0  # gripper points inside matter (or outside the bin) on the approach path
     covered: float = 0.0  # share of the part's outline with a nearer surface just outside it
     open_ring: bool = False  # A on a hole whose ring is occluded across (open_ring_fallback)
 
-    @classmethod
-    def of(cls, G: dict, **fields) -> Candidate:
-        """From the grasp dict of ``estimator.grasp`` with its private ``_view_cos`` and
-        ``_path_hits``, which become fields."""
-        G = dict(G)
-        return cls(G=G, view_cos=float(G.pop("_view_cos")), path_hits=int(G.pop("_path_hits")), **fields)
-
     def to_json(self) -> dict:
         return {
-            "G": dict(self.G),
-            "A": self.A,
+            "G": self.G.to_json(),
+            "A": self.A.to_json(),
             "pair_score": None if self.pair_score is None else round(float(self.pair_score), 6),
             "grasp_confidence": round(float(self.grasp_confidence), 6),
             "grasping_index": self.grasping_index,
@@ -52,18 +107,18 @@ def rank_key(c: Candidate, cfg) -> tuple:
     (``max_covered_fraction``), then paths along the face normal before ones tilted about the
     jaw axis (``reorient_deg``), then squaring turns within ``prefer_max_turn_deg``, then
     approaches within ``prefer_approach_tilt_deg`` of the view, then grasp confidence, pair
-    score (both as written: equal printed scores tie), action index."""
+    score, action index; every value as the JSON writes it (equal printed scores tie)."""
     # the tilted gripper's 3D path through the observed surface or the bin: last of all
-    blocked = c.path_hits > 0
+    blocked = c.G.path_hits > 0
     # Domae's footprint model holds for an approach along the view ray; one leaning more
     # than prefer_approach_tilt_deg sweeps fingers and palm beside the checked
     # footprint (into the neighbours such a part leans on): such grasps come last
-    steep = bool(c.view_cos < np.cos(np.radians(cfg.prefer_approach_tilt_deg)))
+    steep = bool(c.G.view_cos < np.cos(np.radians(cfg.prefer_approach_tilt_deg)))
     # pads closing on a bar far off across it hold it by its edges: it turns, flips or slips
-    oblique = bool(abs(c.G.get("turn_rad", 0.0)) > np.radians(cfg.prefer_max_turn_deg))
+    oblique = bool(abs(round(float(c.G.turn_rad), 6)) > np.radians(cfg.prefer_max_turn_deg))
     # a path cleared only by tilting the approach off the face normal (reorient_deg): after
     # the grasps that are clear along it
-    tilted = bool(c.G.get("reorient_deg", 0.0))
+    tilted = bool(round(float(c.G.reorient_deg), 3))
     # a part with a neighbour lying over it: lifting it drags the neighbour or slips out
     covered = c.covered > cfg.max_covered_fraction
     return (blocked, c.open_ring, covered, tilted, oblique, steep, -round(float(c.grasp_confidence), 6),

@@ -19,14 +19,13 @@ import numpy as np
 from funcbin.errors import UserError
 from funcbin.estimator import geometry
 from funcbin.estimator.action import (
-    action_params,
     from_hole_masks,
     function_regions,
     object_hole,
     regions_of,
     visible_actions,
 )
-from funcbin.estimator.candidate import Candidate, rank_key
+from funcbin.estimator.candidate import Action, Candidate, rank_key
 from funcbin.estimator.config import EstimatorConfig
 from funcbin.estimator.grasp import (
     across_jaw,
@@ -144,7 +143,7 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
             cands.append(_candidate(x, grasping[i], obj_g[i] if obj_g is not None else None, objects, peak, G,
                                     score, depth, K, cfg, T_world_cam))
         batch = []
-        if fallback and not any(c.path_hits == 0 for c in cands):
+        if fallback and not any(c.G.path_hits == 0 for c in cands):
             batch = list(enumerate(from_hole_masks(pending, depth, K, cfg), start=len(action)))
             fallback = False
     return cands
@@ -205,7 +204,7 @@ def _candidate(x, y, obj, objects, peak, G, score, depth, K, cfg, T_world_cam) -
     # the part's mask: its object mask where object recognition gives it, else the
     # grasping region and the action region's ring
     whole = objects[obj]["mask"] if obj is not None else y.mask | x.support
-    return Candidate.of(G, A=action_params(x.action_point, T_world_cam), pair_score=score,
+    return Candidate(G=G, A=Action.at(x.action_point, T_world_cam), pair_score=score,
                         grasp_confidence=float(peak.confidence), grasping_index=y.index, action_index=x.index,
                         part_id=part, covered=covered_fraction(whole, depth, K, cfg),
                         open_ring=bool(x.extra.get("open_ring")))
@@ -238,7 +237,7 @@ def _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep=None):
         peak, G = clear_grasp(depth, K, mask, cfg, box, hint, T_world_cam, keep)
         if peak is None:
             continue
-        cands.append(Candidate.of(G, A=action_params(hole.action_point, T_world_cam), pair_score=None,
+        cands.append(Candidate(G=G, A=Action.at(hole.action_point, T_world_cam), pair_score=None,
                                   grasp_confidence=float(peak.confidence), grasping_index=i, action_index=i,
                                   part_id=o.get("part_id"), covered=covered_fraction(mask, depth, K, cfg)))
     return cands

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 
 from funcbin.estimator import geometry
+from funcbin.estimator.candidate import Grasp
 from funcbin.estimator.config import EstimatorConfig
-from funcbin.estimator.geometry import rounded as _r
 from funcbin.estimator.graspability import GraspPeak, graspability
 from funcbin.estimator.regions import crop_cloud
 
@@ -62,7 +62,7 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
     approach, insertion, hits, tilt = _clear_approach(peak, pos, approach, jaw, depth, K, cfg, T_world_cam)
     turn = squaring_turn(approach, jaw, jaw_hint) if peak.fallback else 0.0
     shift = float(peak.shift_m) * float(img_jaw @ jaw)  # along the output jaw axis
-    return _grasp_dict(peak, pos, approach, jaw, insertion, turn, shift, tilt, hits, cfg, T_world_cam)
+    return _grasp_of(peak, pos, approach, jaw, insertion, turn, shift, tilt, hits, cfg, T_world_cam)
 
 
 def _top_face(peak: GraspPeak, region_mask, depth, K, cfg) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
@@ -152,37 +152,21 @@ def _clear_approach(peak: GraspPeak, pos, approach, jaw, depth, K, cfg, T_world_
     return approach, insertion, hits, 0.0
 
 
-def _grasp_dict(peak: GraspPeak, pos, approach, jaw, insertion, turn, shift, tilt, hits, cfg, T_world_cam) -> dict:
-    """G as the estimate JSON writes it, with the private ranking keys."""
+def _grasp_of(peak: GraspPeak, pos, approach, jaw, insertion, turn, shift, tilt, hits, cfg, T_world_cam) -> Grasp:
+    """G with its ranking fields, in the world frame too with ``T_world_cam``."""
     from scipy.spatial.transform import Rotation
 
-    R_cam = np.column_stack([jaw, np.cross(approach, jaw), approach])
-    out = {
-        "position_cam": _r(pos),
-        "jaw_angle_rad": round(float(peak.jaw_angle_rad), 6),
-        "opening_m": round(float(cfg.gripper.opening_m), 6),
-        "position_world": None,
-        "approach_world": None,
-        "jaw_axis_world": None,
-        "insertion_m": round(float(insertion), 6),
-        "turn_rad": round(float(turn), 6),
-        "shift_m": round(shift, 6),
-        # the approach's tilt (deg) about the jaw axis from the face normal (reorient_deg)
-        "reorient_deg": round(float(tilt), 3),
-        # cos of the approach to the viewing ray (popped before output; ranks candidates)
-        "_view_cos": float(approach @ pos / max(np.linalg.norm(pos), 1e-9)),
-        # gripper points on the approach path inside matter (popped; ranks candidates)
-        "_path_hits": hits,
-    }
-    R = R_cam
+    R = np.column_stack([jaw, np.cross(approach, jaw), approach])
+    world = {}
     if T_world_cam is not None:
         T = np.asarray(T_world_cam, dtype=np.float64)
-        R = T[:3, :3] @ R_cam
-        out["position_world"] = _r(T[:3, :3] @ pos + T[:3, 3])
-        out["approach_world"] = _r(T[:3, :3] @ approach)
-        out["jaw_axis_world"] = _r(T[:3, :3] @ jaw)
-    out["angles_rad"] = _r(Rotation.from_matrix(R).as_euler("xyz"))
-    return out
+        R = T[:3, :3] @ R
+        world = {"position_world": T[:3, :3] @ pos + T[:3, 3], "approach_world": T[:3, :3] @ approach,
+                 "jaw_axis_world": T[:3, :3] @ jaw}
+    return Grasp(position_cam=np.asarray(pos, dtype=np.float64), jaw_angle_rad=float(peak.jaw_angle_rad),
+                 opening_m=float(cfg.gripper.opening_m), insertion_m=float(insertion), turn_rad=float(turn),
+                 shift_m=float(shift), reorient_deg=float(tilt), angles_rad=Rotation.from_matrix(R).as_euler("xyz"),
+                 view_cos=float(approach @ pos / max(np.linalg.norm(pos), 1e-9)), path_hits=int(hits), **world)
 
 
 def _rotate(v, axis, angle_rad: float) -> np.ndarray:
@@ -293,7 +277,7 @@ def clear_grasp(depth, K, mask, cfg, bbox, hint, T_world_cam, keep=None):
         return None, None
     G = _grasp_params(peak, mask, depth, K, cfg, T_world_cam, jaw)
     first = (peak, G)
-    if not cfg.path_check or G["_path_hits"] == 0 or cfg.path_retries == 0:
+    if not cfg.path_check or G.path_hits == 0 or cfg.path_retries == 0:
         return first
     left = mask.copy() if keep is None else mask & keep
     for _ in range(cfg.path_retries):
@@ -309,7 +293,7 @@ def clear_grasp(depth, K, mask, cfg, bbox, hint, T_world_cam, keep=None):
         if peak is None:
             break
         G = _grasp_params(peak, mask, depth, K, cfg, T_world_cam, jaw)
-        if G["_path_hits"] == 0:
+        if G.path_hits == 0:
             return peak, G
     return first
 

@@ -418,16 +418,37 @@ def test_grasp_off_the_middle_reports_how_far_the_pads_move_the_part():
     assert _centred(m, ok, 4, 12, 3) == (12.0, 15.0)
 
 
+def _grasp(**fields):
+    from funcbin.estimator.candidate import Grasp
+
+    base = dict(position_cam=np.zeros(3), jaw_angle_rad=0.0, opening_m=0.085, insertion_m=0.01, turn_rad=0.0,
+                shift_m=0.0, reorient_deg=0.0, angles_rad=np.zeros(3))
+    return Grasp(**{**base, **fields})
+
+
+def test_grasp_and_action_are_rounded_only_when_written():
+    from funcbin.estimator.candidate import Action
+
+    T = np.eye(4)
+    T[:3, 3] = [0.1, 0.2, 0.3]
+    G = _grasp(position_cam=np.array([0.0123456789, 0.0, 0.7]), reorient_deg=10.00049)
+    assert G.position_cam[0] == 0.0123456789  # full precision while the estimator works
+    assert G.to_json()["position_cam"] == [0.012346, 0.0, 0.7] and G.to_json()["reorient_deg"] == 10.0
+    A = Action.at([0.01, 0.02, 0.7], T)
+    assert A.to_json()["position_world"] == [0.11, 0.22, 1.0]
+    assert Action.at([0.01, 0.02, 0.7]).to_json()["position_world"] is None
+
+
 def test_rank_puts_blocked_then_tilted_then_oblique_then_leaning_grasps_after_the_rest():
-    from funcbin.estimator.candidate import Candidate, rank_key
+    from funcbin.estimator.candidate import Action, Candidate, rank_key
     from funcbin.estimator.config import EstimatorConfig
 
     cfg = EstimatorConfig()
 
     def cand(conf, hits=0, turn_deg=0.0, view_cos=1.0, idx=0, tilt=0.0):
-        G = {"_view_cos": view_cos, "_path_hits": hits, "turn_rad": np.radians(turn_deg), "reorient_deg": tilt}
-        return Candidate.of(G, A={}, pair_score=1.0, grasp_confidence=conf, grasping_index=0, action_index=idx,
-                            part_id=None)
+        G = _grasp(view_cos=view_cos, path_hits=hits, turn_rad=np.radians(turn_deg), reorient_deg=tilt)
+        return Candidate(G=G, A=Action(np.zeros(3)), pair_score=1.0, grasp_confidence=conf, grasping_index=0,
+                         action_index=idx, part_id=None)
 
     cands = {"best": cand(0.9), "weak": cand(0.3, idx=1), "leaning": cand(0.95, view_cos=0.5),
              "oblique": cand(0.99, turn_deg=40.0), "turn ok": cand(0.5, turn_deg=20.0, idx=2),
@@ -436,19 +457,20 @@ def test_rank_puts_blocked_then_tilted_then_oblique_then_leaning_grasps_after_th
     assert order == ["best", "turn ok", "weak", "leaning", "oblique", "tilted", "blocked"]
     # what only ranks stays out of the estimate JSON
     out = cands["best"].to_json()
-    assert "_view_cos" not in out["G"] and "_path_hits" not in out["G"] and "view_cos" not in out
+    assert not {"view_cos", "path_hits", "_view_cos", "_path_hits"} & (set(out["G"]) | set(out))
+    assert out["G"]["turn_rad"] == 0.0 and out["A"] == {"position_cam": [0.0, 0.0, 0.0], "position_world": None}
 
 
 def test_rank_puts_grasps_on_covered_parts_and_open_rings_after_the_rest_but_before_blocked():
-    from funcbin.estimator.candidate import Candidate, rank_key
+    from funcbin.estimator.candidate import Action, Candidate, rank_key
     from funcbin.estimator.config import EstimatorConfig
 
     cfg = EstimatorConfig()
 
     def cand(conf, covered=0.0, open_ring=False, hits=0, tilt=0.0):
-        G = {"_view_cos": 1.0, "_path_hits": hits, "turn_rad": 0.0, "reorient_deg": tilt}
-        return Candidate.of(G, A={}, pair_score=1.0, grasp_confidence=conf, grasping_index=0, action_index=0,
-                            part_id=None, covered=covered, open_ring=open_ring)
+        return Candidate(G=_grasp(path_hits=hits, reorient_deg=tilt), A=Action(np.zeros(3)), pair_score=1.0,
+                         grasp_confidence=conf, grasping_index=0, action_index=0, part_id=None, covered=covered,
+                         open_ring=open_ring)
 
     cands = {"clear": cand(0.3), "covered": cand(0.9, covered=0.1), "tilted": cand(0.8, tilt=10.0),
              "barely": cand(0.5, covered=0.01), "open ring": cand(0.99, open_ring=True),

@@ -3,7 +3,7 @@
 # kind "object": the object term w3 and the baseline), trained like cpu_small on windows
 # at the frame's resolution. One training run, one export, one pass a frame.
 seed: 0
-epochs: 4
+epochs: 8
 device: cpu
 amp: false
 cpu_threads: 0           # 0 = torch's default; 1 is faster when other jobs share the cores
@@ -15,6 +15,10 @@ model:
   pretrained: none
   norm: gn
   anchor_sizes: [16, 32, 64, 128, 256]
+  # 4 convs at dilation 2 see the whole 14 x 14 RoI (the arch's own 2 at dilation 1 see 5 x 5):
+  # +0.05 segm AP50 on both rings (docs/experiments/2026-12-17-mask-head.md)
+  mask_head_layers: [128, 128, 128, 128]
+  mask_head_dilation: 2
   mask_threshold: 0.4    # chosen on the 4-epoch model of crop_on_parts 0.5 (val and test split)
   rpn_batch_size_per_image: 128
   box_batch_size_per_image: 128
