@@ -25,7 +25,6 @@ from funcbin.assembly.motion import (
     LINKS,
     carry_waypoints,
     force_insert,
-    grip_words,
     insert_depth,
     path_into_cell,
     retreat,
@@ -36,7 +35,7 @@ from funcbin.assembly.motion import (
     weighed,
     wrist_f,
 )
-from funcbin.assembly.trial import TrialResult, assembly_hole, grip_motion, off_axis
+from funcbin.assembly.trial import TrialResult, assembly_hole, grip_motion, judge, off_axis
 from funcbin.assembly.trial_world import TrialWorld
 
 
@@ -378,26 +377,6 @@ class Play:
     # ------------------------------------------------------------------ judge
     def judge(self) -> TrialResult:
         """Inserted: the assembly hole over the shaft, deep enough, upright, the shaft untouched."""
-        t, res, cfg, top, hole = self.t, self.res, self.cfg, self.top, self.hole
-        T_p = t.part_pose(self.pid)
-        c = transform_points(T_p, hole.centre)
-        ax = T_p[:3, :3] @ np.asarray(hole.axis, dtype=np.float64)
-        res.hole_depth_m = float(top[2] - c[2])
-        res.hole_offset_m = float(np.linalg.norm(c[:2] - top[:2]))
-        res.hole_tilt_deg = math.degrees(angle_between(ax, [0, 0, 1], undirected=True))
-        inserted = (
-            res.hole_depth_m >= cfg.insert_depth_m
-            and res.hole_offset_m < hole.diameter_m / 2
-            and res.hole_tilt_deg <= cfg.max_tilt_deg
-        )
-        if t.shaft_touched:
-            res.reason = "gripper_shaft_collision"
-        elif inserted:
-            res.success = True
-        elif res.target_part == self.pid and res.target_hole is not None and res.target_hole != self.hole_name:
-            res.reason = "wrong_hole"
-        else:
-            res.reason = "missed_shaft"
-        if res.reason == "missed_shaft":
-            res.detail = grip_words(res)
-        return res
+        t = self.t
+        return judge(self.res, t.part_pose(self.pid), self.top, self.hole, self.cfg, t.shaft_touched,
+                     self.pid, self.hole_name)

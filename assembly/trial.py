@@ -38,6 +38,7 @@ import numpy as np
 
 from funcbin.assembly import world
 from funcbin.assembly.geometry import (
+    angle_between,
     transform_points,
     unit,
 )
@@ -263,6 +264,36 @@ def shaft_position(cfg: TrialConfig, bin_spec: dict | None) -> np.ndarray:
     if bin_spec:
         half_x = float(bin_spec["inner_size_m"][0]) / 2 + float(bin_spec["wall_thickness_m"])
     return np.array([half_x + cfg.shaft_gap_m, 0.0])
+
+
+def judge(res: TrialResult, T_p: np.ndarray, top: np.ndarray, hole, cfg: TrialConfig, shaft_touched: bool,
+          pid: int, hole_name: str) -> TrialResult:
+    """``res`` judged with the held part ``pid`` at ``T_p`` (4, 4) and the shaft's top centre
+    ``top`` (3,): inserted (the assembly hole ``hole_name`` over the shaft, deep enough,
+    upright, the shaft untouched by the gripper), else why not."""
+    c = transform_points(T_p, hole.centre)
+    ax = T_p[:3, :3] @ np.asarray(hole.axis, dtype=np.float64)
+    res.hole_depth_m = float(top[2] - c[2])
+    res.hole_offset_m = float(np.linalg.norm(c[:2] - top[:2]))
+    res.hole_tilt_deg = math.degrees(angle_between(ax, [0, 0, 1], undirected=True))
+    inserted = (
+        res.hole_depth_m >= cfg.insert_depth_m
+        and res.hole_offset_m < hole.diameter_m / 2
+        and res.hole_tilt_deg <= cfg.max_tilt_deg
+    )
+    if shaft_touched:
+        res.reason = "gripper_shaft_collision"
+    elif inserted:
+        res.success = True
+    elif res.target_part == pid and res.target_hole is not None and res.target_hole != hole_name:
+        res.reason = "wrong_hole"
+    else:
+        res.reason = "missed_shaft"
+    if res.reason == "missed_shaft":
+        from funcbin.assembly.motion import grip_words
+
+        res.detail = grip_words(res)
+    return res
 
 
 def run_trial(scene: TrialScene, estimate: dict | None, cfg: TrialConfig, *,
