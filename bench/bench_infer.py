@@ -40,28 +40,13 @@ def main() -> None:
     import numpy as np
     import torch
 
-    from funcbin.infer.build import eager_from_checkpoint, meta_of
     from funcbin.infer.data import synthetic_depths
     from funcbin.infer.export import _script
-    from funcbin.infer.files import quiet_torchscript, read_checkpoint
-    from funcbin.io import dumps_json
+    from funcbin.infer.files import quiet_torchscript
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.checkpoint:
-        eager, meta = eager_from_checkpoint(read_checkpoint(args.checkpoint), args.checkpoint)
-    else:
-        from funcbin.infer.module import DepthMaskRCNN
-        from funcbin.labels import taxonomy
-        from funcbin.train.model import ModelConfig, build_model
-
-        torch.manual_seed(0)
-        cfg = ModelConfig(arch=args.arch, min_size=args.min_size, max_size=args.max_size)
-        ckpt = {"family": args.family, "model_config": cfg.to_dict(),
-                "input": {"encoding": "depth_u8", "p_min_m": 0.5, "p_max_m": 1.0, "channels": "depth3"}}
-        meta = meta_of(ckpt, "random")
-        eager = DepthMaskRCNN(build_model(cfg, taxonomy.num_classes(args.family)), 0.5, 1.0, "depth3",
-                              dumps_json(meta)).eval()
+    eager, meta = _model(args)
     p = meta["input"]
     eager = eager.to(args.device)
     scripted = _script(eager)
@@ -105,6 +90,30 @@ def main() -> None:
     print(f"eager       {1000 * e:8.1f} ms/image wall  {1000 * ec:8.1f} ms/image cpu (medians)")
     print(f"torchscript {1000 * s:8.1f} ms/image wall  {1000 * sc:8.1f} ms/image cpu (medians)")
     print(f"ratio torchscript/eager: wall {s / e:.3f}, cpu {sc / ec:.3f} (target <= 1.05)")
+
+
+def _model(args):
+    """(eager module, meta): the checkpoint's, or a randomly initialised ``--arch``."""
+    import torch
+
+    from funcbin.infer.build import eager_from_checkpoint, meta_of
+    from funcbin.infer.files import read_checkpoint
+    from funcbin.io import dumps_json
+
+    if args.checkpoint:
+        return eager_from_checkpoint(read_checkpoint(args.checkpoint), args.checkpoint)
+    from funcbin.infer.module import DepthMaskRCNN
+    from funcbin.labels import taxonomy
+    from funcbin.train.model import ModelConfig, build_model
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(arch=args.arch, min_size=args.min_size, max_size=args.max_size)
+    ckpt = {"family": args.family, "model_config": cfg.to_dict(),
+            "input": {"encoding": "depth_u8", "p_min_m": 0.5, "p_max_m": 1.0, "channels": "depth3"}}
+    meta = meta_of(ckpt, "random")
+    eager = DepthMaskRCNN(build_model(cfg, taxonomy.num_classes(args.family)), 0.5, 1.0, "depth3",
+                          dumps_json(meta)).eval()
+    return eager, meta
 
 
 def _cuda() -> bool:

@@ -126,13 +126,7 @@ def frame_records(
     hole_t = np.ascontiguousarray(hole.T)
     hreg_t = np.ascontiguousarray(hole_region.T)
 
-    n_inst = np.bincount(instance.ravel())
-    n_hole_part = np.bincount(hole.ravel())
-    if part_ids is None:
-        seen = np.flatnonzero(n_inst[1:]).tolist() + np.flatnonzero(n_hole_part[1:]).tolist()
-        part_ids = sorted({int(k) + 1 for k in seen})
-    else:
-        part_ids = sorted(int(k) for k in part_ids)
+    part_ids = _frame_parts(instance, hole, part_ids)
     surface = [r for r in part.regions if not (r.function == "action" and r.hole is not None)]
     holes = [r for r in part.regions if r.function == "action" and r.hole is not None]
     cat = {r.id: taxonomy.category_id(part.family, r.function, r.region_class) for r in part.regions}
@@ -174,6 +168,14 @@ def frame_records(
             obj_anns.append(_ann(m, first + len(fn_anns) + len(obj_anns), image_id, object_category_id, k, None,
                                  width, compressed))
     return fn_anns, obj_anns, stats
+
+
+def _frame_parts(instance: np.ndarray, hole: np.ndarray, part_ids) -> list[int]:
+    """The frame's part ids, sorted: ``part_ids`` if given, else those seen in the maps."""
+    if part_ids is not None:
+        return sorted(int(k) for k in part_ids)
+    seen = np.flatnonzero(np.bincount(instance.ravel())[1:]).tolist() + np.flatnonzero(np.bincount(hole.ravel())[1:]).tolist()
+    return sorted({int(k) + 1 for k in seen})
 
 
 def _crop_mask(box, *pairs) -> tuple[np.ndarray, int]:
