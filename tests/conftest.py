@@ -43,3 +43,24 @@ def tiny_dataset(tmp_path_factory):
     out = root / "dataset"
     generate(cfg, out, workers=1, progress=False)
     return out
+
+
+# -- train ------------------------------------------------------------------------------
+@pytest.fixture
+def one_torch_thread():
+    """One intra-op torch thread for the test: on 2 shared cores one is several times
+    faster than two fighting."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def syn(tmp_path_factory):
+    """A small synthetic training dataset (train.synthetic: 4 train, 2 val, 1 empty frame)."""
+    from funcbin.train.synthetic import write_dataset
+
+    return write_dataset(tmp_path_factory.mktemp("syn") / "ds", n_train=4, n_val=2, n_empty=1)
