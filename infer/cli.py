@@ -14,6 +14,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--box-tol", type=float, default=0.5, help="parity: max box corner difference, px")
     p.add_argument("--score-tol", type=float, default=1e-3, help="parity: max score difference")
     p.add_argument("--mask-iou", type=float, default=0.98, help="parity: min IoU of matched masks")
+    p.add_argument("--proposals", type=int, help="RPN proposals the exported model keeps at test time "
+                   "(model.rpn_proposals_test; default: the checkpoint's)")
     p.set_defaults(func=_export, outputs=[("out", "file")])
 
     p = sub.add_parser("predict", help="function masks for depth images -> COCO results + overlays")
@@ -56,8 +58,9 @@ def _export(args) -> int:
     from funcbin.infer.export import Tolerance, export
 
     _positive(args, "samples")
+    _positive(args, "proposals")
     info = export(args.checkpoint, args.out, dataset=args.dataset, samples=args.samples,
-                  tol=Tolerance(args.box_tol, args.score_tol, args.mask_iou))
+                  tol=Tolerance(args.box_tol, args.score_tol, args.mask_iou), proposals=args.proposals)
     par = info["parity"]
     print(f"wrote {args.out} (+ model.json): {info['family']}, {len(info['categories'])} categories; "
           f"parity on {par['samples']} {par['source']} samples: {par['detections']} detections matched, "

@@ -133,12 +133,14 @@ def export(
     dataset: str | Path | None = None,
     samples: int = 2,
     tol: Tolerance | None = None,
+    proposals: int | None = None,
 ) -> dict:
     """Write ``out`` (TorchScript) and ``out`` with suffix .json; return model.json's dict.
 
     Parity samples: ``samples`` depth images of ``dataset`` when given, else synthetic
-    depth at the model's ``min_size`` x ``max_size``. On a parity failure nothing is
-    written (ParityError).
+    depth at the model's ``min_size`` x ``max_size``. ``proposals``: the RPN proposals the
+    model keeps at test time (``model.rpn_proposals_test``) over the checkpoint's. On a
+    parity failure nothing is written (ParityError).
     """
     import torch
     import torchvision
@@ -154,6 +156,8 @@ def export(
     if out.resolve() == checkpoint.resolve():
         raise UserError(f"--out {out}: would overwrite the checkpoint; choose another name")
     ckpt = read_checkpoint(checkpoint)
+    if proposals is not None:
+        ckpt = dict(ckpt, model_config=dict(ckpt["model_config"], rpn_proposals_test=int(proposals)))
     eager, meta = eager_from_checkpoint(ckpt, checkpoint)
     inp = meta["input"]
     if dataset is not None:

@@ -439,3 +439,18 @@ def test_depth_files_that_would_give_silent_nonsense_are_refused(bundle, tiny_da
     ann.write_text(json.dumps(coco))
     assert cli(["evaluate", "--model", str(bundle), "--dataset", str(ds), "--split", "test"]) == 2
     assert "annotations[0] has no 'segmentation'" in capsys.readouterr().err
+
+
+def test_export_with_fewer_proposals_keeps_them_in_the_model_and_model_json(checkpoint, dataset, tmp_path, capsys):
+    from funcbin import infer
+
+    out, n = tmp_path / "few.pt", 100  # 100: the checkpoint's box_detections_per_img (ModelConfig's default)
+    assert cli(["export", "--checkpoint", str(checkpoint), "--out", str(out), "--dataset", str(dataset),
+                "--samples", "1", "--proposals", str(n)]) == 0
+    assert json.loads(out.with_suffix(".json").read_text())["model_config"]["rpn_proposals_test"] == n
+    rpn = infer.load(out).module.model.rpn
+    assert rpn._pre_nms_top_n["testing"] == rpn._post_nms_top_n["testing"] == n  # parity was checked on it
+    # fewer than the detections kept a frame: refused with the key's name
+    assert cli(["export", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "bad.pt"),
+                "--proposals", str(n - 1)]) == 2
+    assert "rpn_proposals_test" in capsys.readouterr().err and not (tmp_path / "bad.pt").exists()

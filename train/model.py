@@ -33,6 +33,9 @@ class ModelConfig:
     pretrained: str = "none"
     trainable_backbone_layers: int = 5
     box_detections_per_img: int = 100
+    # test time: RPN proposals kept per FPN level before NMS and per image after it
+    # (torchvision: 1000 each); the box head runs on every one of them
+    rpn_proposals_test: int = 1000
     rpn_batch_size_per_image: int = 256
     box_batch_size_per_image: int = 512
     # resnet18 backbones: "gn" GroupNorm(32) (batch-size independent, learns from scratch,
@@ -78,6 +81,8 @@ class ModelConfig:
         if not 32 <= self.min_size <= self.max_size:
             raise ValueError(f"model.min_size/max_size: need 32 <= min_size <= max_size (got {self.min_size}, "
                              f"{self.max_size}); the frame's short side and long side in px, e.g. 480, 640")
+        if self.rpn_proposals_test < self.box_detections_per_img:
+            raise ValueError("model.rpn_proposals_test: must be >= box_detections_per_img")
         if self.box_detections_per_img < 1:
             raise ValueError("model.box_detections_per_img: must be >= 1")
         if not 0.0 < self.mask_threshold < 1.0:
@@ -138,6 +143,8 @@ def build_model(cfg: ModelConfig, num_classes: int):
         min_size=cfg.min_size,
         max_size=cfg.max_size,
         box_detections_per_img=cfg.box_detections_per_img,
+        rpn_pre_nms_top_n_test=cfg.rpn_proposals_test,
+        rpn_post_nms_top_n_test=cfg.rpn_proposals_test,
         rpn_batch_size_per_image=cfg.rpn_batch_size_per_image,
         box_batch_size_per_image=cfg.box_batch_size_per_image,
         # depth encoded in [0, 1] in every channel: no ImageNet normalisation
