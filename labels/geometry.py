@@ -68,23 +68,43 @@ def canonical_axis(axis: np.ndarray) -> np.ndarray:
     return -a if a[np.argmax(np.abs(a))] < 0 else a
 
 
+def plane_normals(normals: np.ndarray, areas: np.ndarray, cos_tol: float = 0.996, k: int = 8,
+                  min_share: float = 0.02) -> list[np.ndarray]:
+    """Up to ``k`` directions (3,) face area lies flat across, most area first: each
+    distinct face normal (sign-folded) is a candidate, scored by the area of the faces
+    parallel or anti-parallel to it, refined as their area-weighted mean; directions within
+    ``cos_tol`` of a better one, or holding under ``min_share`` of the area, are left out.
+    Distinct normals, not the largest faces, are the candidates: on a CAD tessellation a
+    bore's tall wall faces outnumber and outweigh the small faces of the flat face around it."""
+    n = np.asarray(normals, dtype=np.float64)
+    a = np.asarray(areas, dtype=np.float64)
+    ok = np.linalg.norm(n, axis=1) > 0
+    if not ok.any():
+        raise ValueError("region has no non-degenerate faces")
+    n, a = n[ok], a[ok]
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    folded = n * np.sign(n[np.arange(len(n)), np.argmax(np.abs(n), axis=1)])[:, None]  # canonical_axis, row-wise
+    # distinct normals binned (about 0.6 deg), the 64 bins of most area are the candidates
+    _, first, inv = np.unique(np.round(folded, 2), axis=0, return_index=True, return_inverse=True)
+    binned = np.bincount(inv.reshape(-1), weights=a)
+    top = np.sort(first[np.argsort(-binned, kind="stable")[:64]])
+    cand = folded[top]
+    score = np.array([a[np.abs(n @ c) > cos_tol].sum() for c in cand])
+    out: list[np.ndarray] = []
+    for idx in np.argsort(-score, kind="stable"):
+        if score[idx] < min_share * a.sum() or len(out) == k:
+            break
+        aligned = np.abs(n @ cand[idx]) > cos_tol
+        s = np.sign(n[aligned] @ cand[idx])[:, None]
+        d = canonical_axis(((n[aligned] * s) * a[aligned, None]).sum(axis=0))
+        if all(abs(float(d @ o)) < cos_tol for o in out):
+            out.append(d)
+    return out
+
+
 def dominant_plane_normal(normals: np.ndarray, areas: np.ndarray, cos_tol: float = 0.996) -> np.ndarray:
     """The direction (3,) most face area is parallel or anti-parallel to (a ring's axis)."""
-    idx = np.argsort(-areas, kind="stable")[:64]
-    best, best_score = None, -1.0
-    for i in idx:
-        c = normals[i]
-        if not np.any(c):
-            continue
-        score = float(areas[np.abs(normals @ c) > cos_tol].sum())
-        if score > best_score + 1e-15:
-            best, best_score = c, score
-    if best is None:
-        raise ValueError("region has no non-degenerate faces")
-    # refine: area-weighted mean of the aligned normals (sign-folded)
-    aligned = np.abs(normals @ best) > cos_tol
-    s = np.sign(normals[aligned] @ best)[:, None]
-    return canonical_axis(((normals[aligned] * s) * areas[aligned, None]).sum(axis=0))
+    return plane_normals(normals, areas, cos_tol, k=1, min_share=0.0)[0]
 
 
 def boundary_loops(faces_welded: np.ndarray) -> list[np.ndarray]:
@@ -109,18 +129,21 @@ def boundary_loops(faces_welded: np.ndarray) -> list[np.ndarray]:
 def fit_ring_holes(
     vertices: np.ndarray, faces: np.ndarray, ring: np.ndarray, min_loop_vertices: int = 6
 ) -> list[dict]:
-    """Holes through a ring, fitted from the inner boundary loops of the part's flat face.
+    """Holes through a ring, fitted from the inner boundary loops of the part's flat faces.
 
     ``faces`` (F, 3) are the whole part's, ``ring`` (F,) bool marks the ring's faces.
-    The axis is the normal most of the ring's area is parallel to. The faces of the
-    whole part facing along it form the flat face (so a boundary between labels that
-    runs across the ring's face does not matter); in each connected piece of that
-    face every boundary loop but the outermost is a hole, and a hole belongs to the
-    ring when most of the loop's points are corners of the ring's faces. Each hole:
-    centre (3,) = the loop's mean moved to the ring's mid-thickness, axis (3,),
-    diameter = twice the distance from the axis to the nearest ring vertex (the
-    narrowest point of the bore), depth = the ring's extent along the axis.
-    Returns dicts ``centre, axis, diameter_m, depth_m``, largest first.
+    Each direction the ring's area lies flat across (``plane_normals``: a rod's ring has
+    one, a bracket's holes may have several) is a candidate axis. The faces of the whole
+    part facing along it form a flat face (so a boundary between labels that runs across
+    the ring's face does not matter); in each connected piece of that face every boundary
+    loop but the outline is a hole, and a hole belongs to the ring when most of the
+    loop's points are corners of the ring's faces. Each hole: axis (3,); diameter = twice
+    the distance from the axis through the loop's circle's centre to the nearest ring
+    vertex (the narrowest point: a counterbore or countersink measures its bore); depth =
+    the extent along the axis of the ring's vertices on that narrowest cylinder (the
+    bore); centre (3,) on the axis at the middle of the bore. Loops of one bore on two flat faces (a
+    counterbore's mouth and floor) are one hole. Returns dicts ``centre, axis,
+    diameter_m, depth_m``, largest first.
     """
     v = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
@@ -128,38 +151,79 @@ def fit_ring_holes(
     if not ring.any():
         return []
     normals, areas = face_normals_areas(v, faces)
-    axis = dominant_plane_normal(normals[ring], areas[ring])
-    along = normals @ axis
-    cap = along > 0.98
-    if not (cap & ring).any():
-        cap = along < -0.98
     w = weld(v)
     rep = np.zeros((w.max() + 1, 3))
     rep[w] = v
     ring_points = np.unique(w[faces[ring]])
+    used = v[np.unique(faces[ring])]
+    holes = []
+    for axis in plane_normals(normals[ring], areas[ring]):
+        holes += _holes_along(axis, normals, ring, faces, v, w, rep, ring_points, used, min_loop_vertices)
+    return _one_per_bore(holes)
+
+
+def _holes_along(axis, normals, ring, faces, v, w, rep, ring_points, used, min_loop_vertices) -> list[dict]:
+    """``fit_ring_holes``' holes about one candidate ``axis``."""
+    along = normals @ axis
+    cap = along > 0.98
+    if not (cap & ring).any():
+        cap = along < -0.98
     cap_idx = np.flatnonzero(cap)
     pieces = face_components(v, faces[cap_idx], np.zeros(len(cap_idx), dtype=np.int64))
-    used = v[np.unique(faces[ring])]
-    h = used @ axis
-    lo, hi = float(h.min()), float(h.max())
     holes = []
     for k in range(int(pieces.max()) + 1 if len(pieces) else 0):
-        loops = [lp for lp in boundary_loops(w[faces[cap_idx[pieces == k]]]) if len(lp) >= min_loop_vertices]
+        loops = boundary_loops(w[faces[cap_idx[pieces == k]]])
         if len(loops) < 2:
             continue
         diag = [float(np.ptp(rep[lp], axis=0).max()) for lp in loops]
-        outer = int(np.argmax(diag))
+        outer = int(np.argmax(diag))  # the face's outline: any polygon (a CAD plate's has 4 corners)
         for i, lp in enumerate(loops):
-            if i == outer or np.isin(lp, ring_points).mean() < 0.5:
+            if i == outer or len(lp) < min_loop_vertices or np.isin(lp, ring_points).mean() < 0.5:
                 continue
-            c = rep[lp].mean(axis=0)
-            c = c - (c @ axis) * axis + 0.5 * (lo + hi) * axis
+            c = _circle_centre(rep[lp], axis)
             d = used - c
-            radial = d - (d @ axis)[:, None] * axis
-            r = float(np.linalg.norm(radial, axis=1).min())
+            dist = np.linalg.norm(d - (d @ axis)[:, None] * axis, axis=1)
+            r = float(dist.min())
+            # the bore: the ring's points on the narrowest cylinder (not a counterbore's or
+            # countersink's wider mouth, nor the rest of a bracket); the centre at its middle
+            h = used[dist <= 1.02 * r + 2e-4] @ axis
+            lo, hi = float(h.min()), float(h.max())
+            c = c - (c @ axis) * axis + 0.5 * (lo + hi) * axis
             holes.append({"centre": c, "axis": axis.copy(), "diameter_m": 2.0 * r, "depth_m": hi - lo})
-    holes.sort(key=lambda hd: -hd["diameter_m"])
     return holes
+
+
+def _circle_centre(points: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Centre (3,) of the circle through ``points`` (n, 3) in the plane normal to ``axis``
+    (least squares, Kasa): unlike the points' mean it does not lean towards where a
+    tessellation puts more vertices. The mean where the points are (nearly) collinear."""
+    p = np.asarray(points, dtype=np.float64)
+    m = p.mean(axis=0)
+    u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    q = np.column_stack([(p - m) @ u, (p - m) @ v])
+    A = np.column_stack([2.0 * q, np.ones(len(q))])
+    if len(q) < 3 or np.linalg.matrix_rank(A) < 3:
+        return m
+    sol, *_ = np.linalg.lstsq(A, (q ** 2).sum(axis=1), rcond=None)
+    return m + sol[0] * u + sol[1] * v
+
+
+def _one_per_bore(holes: list[dict]) -> list[dict]:
+    """Holes on one bore counted once, largest first: a counterbore's or countersink's
+    mouth and the bore below it are loops of two flat faces around the same axis line;
+    the bore keeps the narrowest diameter (every loop of one bore measures the same)."""
+    holes = sorted(holes, key=lambda hd: -hd["diameter_m"])
+    out: list[dict] = []
+    for h in holes:
+        same = [o for o in out if abs(float(h["axis"] @ o["axis"])) > 0.99
+                and float(np.linalg.norm(h["centre"] - o["centre"])) < 0.25 * min(h["diameter_m"], o["diameter_m"])]
+        if not same:
+            out.append(h)
+        else:
+            same[0]["diameter_m"] = min(same[0]["diameter_m"], h["diameter_m"])
+    return out
 
 
 def split_shared_vertices(vertices: np.ndarray, faces: np.ndarray, face_label: np.ndarray):
