@@ -52,28 +52,11 @@ class FamilyRules:
     notes: dict = field(default_factory=dict)
 
 
-RULES: dict[str, FamilyRules] = {
-    "connecting_rod": FamilyRules(
-        family="connecting_rod",
-        counts={
-            "grasping": (1, None),
-            "action_big_end": (1, 1),
-            "action_small_end": (1, 1),
-            "action_assist_big_end": (1, 1),
-            "action_assist_small_end": (1, 1),
-        },
-        hole_categories=("action_big_end", "action_small_end"),
-        adjacent=(("grasping", "action_assist"),),
-        directions_agree=(("grasping", "action", 15.0), ("action_assist", "action", 15.0)),
-        required_meta=("shaft_diameter_m", "clearance_m"),
-    ),
-    "bolt": FamilyRules(
-        family="bolt",
-        counts={"grasping": (1, None), "action": (1, None)},
-        adjacent=(("grasping", "action"),),
-        directions_agree=(("grasping", "action", 15.0),),
-    ),
-}
+def rules_of(fam) -> FamilyRules:
+    """The consistency rules a family file states (labels/family.py)."""
+    return FamilyRules(family=fam.name, counts=dict(fam.counts), hole_categories=fam.holes, adjacent=fam.adjacent,
+                       directions_agree=fam.directions_agree, required_meta=fam.required_meta)
+
 
 MAX_EXTENT_M = 1.0  # bigger than this: not metres (a bin-picking part is under a metre)
 INCH_MAX_EXTENT = 40.0  # up to this (in file units): inches as likely as millimetres
@@ -213,12 +196,12 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def consistency_findings(part) -> list[Finding]:
-    """The family's rules (RULES) applied to ``part``."""
+    """The family's rules (its family file) applied to ``part``."""
     out: list[Finding] = []
     if part.family not in taxonomy.FAMILIES:
         return [Finding("error", "family", f"unknown family {part.family!r}; known: {', '.join(taxonomy.FAMILIES)}")]
     fam = taxonomy.FAMILIES[part.family]
-    rules = RULES.get(part.family)
+    rules = rules_of(fam)
     counts_v = part.region_vertex_counts()
     for r in part.regions:
         if r.function not in fam.functions:
@@ -228,8 +211,6 @@ def consistency_findings(part) -> list[Finding]:
             out.append(Finding("error", "class", f"region {r.name!r} ({r.function}) needs a region class {' or '.join(classes)}, has {r.region_class!r}"))
         if counts_v[r.id] == 0 and r.hole is None:
             out.append(Finding("error", "empty_region", f"region {r.name!r} has no vertices and is not a hole"))
-    if rules is None:
-        return out
     cats: dict[str, list] = {}
     for r in part.regions:
         cats.setdefault(taxonomy.category_name(r.function, r.region_class if fam.classes_of(r.function) else None), []).append(r)

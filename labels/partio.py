@@ -25,14 +25,6 @@ SIDECAR_SUFFIX = ".labels.json"
 MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".stl", ".off")
 DEFAULT_TOLERANCE = 40  # max per-channel distance (0..255) from a palette colour
 
-# region names per family: function -> name pattern ("{cls}" = region class)
-REGION_NAMES: dict[str, dict[str, str]] = {
-    "connecting_rod": {"grasping": "bar", "action_assist": "{cls}_ring", "action": "{cls}_action", "hole": "{cls}_hole"},
-    "bolt": {"grasping": "head", "action": "shank", "action_assist": "assist", "hole": "hole"},
-}
-CLASS_RANK = {"big_end": 0, "small_end": 1, None: 2}
-
-
 def sidecar_path(mesh_path: str | Path) -> Path:
     """``dir/rod_A.ply`` -> ``dir/rod_A.labels.json``."""
     p = Path(mesh_path)
@@ -135,8 +127,9 @@ def load_part(
     path = Path(path)
     if not 0 <= int(tolerance) <= 255:
         raise UserError(f"--tolerance {tolerance}: must be 0..255 (per-channel colour distance)")
-    if family is not None and family not in taxonomy.FAMILIES:
-        raise UserError(f"--family {family}: unknown family; known: {', '.join(taxonomy.FAMILIES)}")
+    if family is not None and taxonomy.find_family(family, near=path) is None:
+        raise UserError(f"--family {family}: unknown family; known: {', '.join(taxonomy.FAMILIES)}, or write "
+                        f"{family}.family.yaml beside {path.name} (docs/labels.md)")
     mesh = read_mesh(path)
     side = sidecar_path(path)
     if side.is_file():
@@ -166,8 +159,9 @@ def _from_sidecar(mesh, path: Path, side: Path) -> Part:
     for key in ("name", "family", "vertex_function", "vertex_region", "regions"):
         if key not in d:
             raise UserError(f"{side}: missing key {key!r}; write it with labels.save_part")
-    if d["family"] not in taxonomy.FAMILIES:
-        raise UserError(f"{side}: family {d['family']!r} unknown; known: {', '.join(taxonomy.FAMILIES)}")
+    if taxonomy.find_family(str(d["family"]), near=path) is None:
+        raise UserError(f"{side}: family {d['family']!r} unknown; known: {', '.join(taxonomy.FAMILIES)}, or write "
+                        f"{d['family']}.family.yaml beside {path.name} (docs/labels.md)")
     nv = len(mesh.vertices)
     for key in ("vertex_function", "vertex_region"):
         if not isinstance(d[key], list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in d[key]):
@@ -240,7 +234,7 @@ def relabel(path: str | Path, tolerance: int = DEFAULT_TOLERANCE) -> Path:
         raise UserError(f"{side}: no readable sidecar to keep the meta of ({e}); `funcbin parts check` reads "
                         "the paint alone") from None
     old = old if isinstance(old, dict) else {}
-    fam = old.get("family") if old.get("family") in taxonomy.FAMILIES else None
+    fam = old.get("family") if isinstance(old.get("family"), str) and taxonomy.find_family(old["family"], near=path) else None
     new = _from_colors(read_mesh(path), path, fam, tolerance)
     new = build_part(str(old.get("name") or new.name), new.mesh, new.vertex_function, fam or new.family,
                      meta=dict(old.get("meta") or {}))
@@ -298,25 +292,25 @@ def build_part(name: str, mesh, vertex_function: np.ndarray, family: str | None 
             holes_of[c] = fit_ring_holes(vertices, faces, comp == c)
     classes: dict[int, str | None] = {c: None for c in range(ncomp)}
     fam_def = taxonomy.FAMILIES[fam]
-    if fam_def.classes_of("action_assist") == ("big_end", "small_end"):
+    ranked = fam_def.classes_of("action_assist")
+    if ranked:  # rings take the family's classes by hole diameter, largest first (a rod: big_end, small_end)
         rings = sorted(holes_of, key=lambda c: (-(holes_of[c][0]["diameter_m"] if holes_of[c] else 0.0), first_face[c]))
         for k, c in enumerate(rings):
-            classes[c] = "big_end" if k == 0 else "small_end"
+            classes[c] = ranked[min(k, len(ranked) - 1)]
 
-    order = sorted(range(ncomp), key=lambda c: (int(comp_function[c]), CLASS_RANK[classes[c]], int(first_face[c])))
-    names = REGION_NAMES.get(fam, {})
+    order = sorted(range(ncomp), key=lambda c: (int(comp_function[c]), fam_def.class_rank(classes[c]), int(first_face[c])))
     regions: list[Region] = []
     new_id = {}
     for c in order:
         fn = taxonomy.BY_ID[int(comp_function[c])].name
         new_id[c] = len(regions)
         hole = Hole(**holes_of[c][0]) if holes_of.get(c) else None
-        regions.append(Region(len(regions), names.get(fn, fn).format(cls=classes[c]), fn, classes[c], hole, None))
+        regions.append(Region(len(regions), fam_def.region_name(fn, classes[c]), fn, classes[c], hole, None))
     for c in order:
         for hd in holes_of.get(c, []):
             ring = regions[new_id[c]]
             regions.append(
-                Region(len(regions), names.get("hole", "hole").format(cls=ring.region_class), "action", ring.region_class, Hole(**hd), ring.id)
+                Region(len(regions), fam_def.region_name("hole", ring.region_class), "action", ring.region_class, Hole(**hd), ring.id)
             )
     _dedupe_names(regions)
 

@@ -32,30 +32,44 @@ BY_NAME: dict[str, Function] = {f.name: f for f in FUNCTIONS}
 BY_ID: dict[int, Function] = {f.id: f for f in FUNCTIONS}
 
 
-@dataclass(frozen=True)
-class Family:
-    """A part family: the functions its parts have and the region classes refining them.
+def _builtin_families() -> dict:
+    from funcbin.labels.family import BUILTIN, BUILTIN_DIR, read_family
 
-    ``refined`` maps a function name to the region classes that split it; a function
-    not named keeps one category.
-    """
-
-    name: str
-    functions: tuple[str, ...]
-    refined: tuple[tuple[str, tuple[str, ...]], ...] = ()
-
-    def classes_of(self, function: str) -> tuple[str, ...]:
-        return dict(self.refined).get(function, ())
+    return {n: read_family(BUILTIN_DIR / f"{n}.yaml", tuple(BY_NAME)) for n in BUILTIN}
 
 
-FAMILIES: dict[str, Family] = {
-    "connecting_rod": Family(
-        "connecting_rod",
-        functions=("grasping", "action", "action_assist"),
-        refined=(("action", ("big_end", "small_end")), ("action_assist", ("big_end", "small_end"))),
-    ),
-    "bolt": Family("bolt", functions=("grasping", "action")),
-}
+# every family funcbin knows: the built-in files (labels/families/), then those registered
+# (a part's own family file, --families): name -> labels.family.Family
+FAMILIES: dict = _builtin_families()
+
+
+def register_family(path) -> object:
+    """Read the family file ``path`` and add it to FAMILIES (again: a no-op); a name that
+    another file already defines is an error. Returns the Family."""
+    from funcbin.errors import UserError
+    from funcbin.labels.family import read_family
+
+    fam = read_family(path, tuple(BY_NAME))
+    old = FAMILIES.get(fam.name)
+    if old is not None and old != fam:
+        raise UserError(f"{path}: family {fam.name!r} is already defined by {old.source}; give the new one another name")
+    FAMILIES[fam.name] = fam
+    return fam
+
+
+def find_family(name: str, near=None, folders=()) -> object | None:
+    """Family ``name``: ``<name>.family.yaml`` beside the file ``near`` or in one of
+    ``folders`` (read and registered), else a known one; None when there is none."""
+    from pathlib import Path
+
+    from funcbin.labels.family import FAMILY_SUFFIX
+
+    dirs = ([Path(near).parent] if near is not None else []) + [Path(f) for f in folders]
+    for d in dirs:
+        p = d / f"{name}{FAMILY_SUFFIX}"
+        if p.is_file():
+            return register_family(p)
+    return FAMILIES.get(name)
 
 
 def function_id(name: str) -> int:

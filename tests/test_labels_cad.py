@@ -87,3 +87,57 @@ def test_a_deep_bore_whose_wall_and_sides_outweigh_its_end_faces():
     holes = fit_ring_holes(block.vertices, block.faces, np.ones(len(block.faces), dtype=bool))
     assert len(holes) == 1 and abs(float(holes[0]["axis"][2])) == pytest.approx(1.0)
     assert holes[0]["diameter_m"] == pytest.approx(0.02, abs=5e-4) and holes[0]["depth_m"] == pytest.approx(0.04)
+
+
+def _painted_plate(folder):
+    """A CAD plate (80 x 40 x 6 mm, a 10 mm hole 25 mm off its centre), subdivided so it can
+    be painted: the ring within 12 mm of the hole's axis yellow, the rest blue; written as
+    PLY with the plate family's file beside it."""
+    import shutil
+    from pathlib import Path
+
+    import trimesh
+
+    m = trimesh.creation.box([0.08, 0.04, 0.006]).difference(_cyl(0.005, 0.02, at=(0.025, 0, 0)))
+    for _ in range(3):
+        m = m.subdivide()
+    m = trimesh.Trimesh(m.vertices, m.faces, process=False)
+    near = np.linalg.norm(m.vertices[:, :2] - [0.025, 0.0], axis=1) < 0.012
+    rgba = np.where(near[:, None], [255, 255, 0, 255], [0, 0, 255, 255]).astype(np.uint8)
+    m.visual = trimesh.visual.ColorVisuals(m, vertex_colors=rgba)
+    path = Path(folder) / "plate.ply"
+    m.export(path)
+    shutil.copy(Path(__file__).parent / "data" / "families" / "plate.family.yaml", Path(folder))
+    return path
+
+
+def test_a_family_that_is_only_a_file_beside_the_part_is_checked_by_its_rules(tmp_path, capsys):
+    from funcbin.cli import main
+    from funcbin.labels import check_part, load_part, taxonomy
+
+    path = _painted_plate(tmp_path)
+    part = load_part(path, family="plate")
+    assert part.family == "plate" and taxonomy.categories("plate")[1]["name"] == "action"
+    assert [r.name for r in part.regions] == ["face", "ring", "hole"]
+    hole = part.region("hole").hole
+    assert np.linalg.norm(hole.centre - [0.025, 0.0, 0.0]) < 5e-4 and hole.diameter_m == pytest.approx(0.01, abs=5e-4)
+    assert not [f for f in check_part(part) if f.level == "error"], check_part(part)
+    assert main(["parts", "check", str(path), "--family", "plate"]) == 0
+    # the family's rules are the file's: asking for two holes makes the same part fail
+    text = (tmp_path / "plate.family.yaml").read_text().replace("action: [1, 1]", "action: [2, 2]")
+    (tmp_path / "two_holes.family.yaml").write_text(text.replace("name: plate", "name: two_holes"))
+    findings = check_part(load_part(path, family="two_holes"))
+    assert any("needs exactly 2 action region(s), found 1" in f.message for f in findings)
+
+
+def test_a_bad_family_file_is_one_line_naming_the_key(tmp_path, capsys):
+    from funcbin.cli import main
+
+    path = _painted_plate(tmp_path)
+    fam = tmp_path / "plate.family.yaml"
+    fam.write_text(fam.read_text().replace("holes: [action]", "holes: [action]\nhole_count: 1"))
+    assert main(["parts", "check", str(path), "--family", "plate"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "plate.family.yaml" in err and "unknown key 'hole_count'" in err
+    assert main(["parts", "check", str(path), "--family", "gear"]) == 2
+    assert "gear.family.yaml" in capsys.readouterr().err  # where a file for it would go
