@@ -131,6 +131,10 @@ def load_manifest(dataset_dir: str | Path) -> dict:
         raise UserError(f"{p}: not valid JSON ({e.msg}, line {e.lineno}); regenerate the dataset") from None
     if not isinstance(man, dict) or man.get("format") != "funcbin-dataset/1":
         raise UserError(f"{p}: format is not funcbin-dataset/1; regenerate the dataset with `funcbin dataset`")
+    if man.get("family_defs"):  # families that are not built in travel with the dataset
+        from funcbin.labels import taxonomy
+
+        taxonomy.register_family_defs(man["family_defs"], str(p))
     return man
 
 

@@ -17,6 +17,7 @@ def meta_of(ckpt: dict, path: str | Path) -> dict:
     from funcbin.labels import taxonomy
 
     family = str(ckpt["family"])
+    taxonomy.register_family_defs(ckpt.get("family_defs"), str(path))
     task = ckpt.get("task", "functions")
     if task in ("functions", "joint"):
         if family not in taxonomy.FAMILIES:
@@ -55,6 +56,7 @@ def meta_of(ckpt: dict, path: str | Path) -> dict:
         # mask probability at or above which a pixel is the detection's (train.model.ModelConfig)
         "mask_threshold": float(mc.get("mask_threshold", 0.5)),
         "model_config": mc,
+        **({"family_defs": ckpt["family_defs"]} if ckpt.get("family_defs") else {}),
     }
 
 

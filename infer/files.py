@@ -114,5 +114,8 @@ def load_torchscript(path: str | Path, device: str = "cpu"):
         meta = json.loads(module.meta)
     except (TypeError, ValueError):
         raise UserError(f"{path}: its embedded metadata is unreadable; re-export it with 'funcbin export'") from None
+    from funcbin.labels import taxonomy
+
+    taxonomy.register_family_defs(meta.get("family_defs"), str(path))  # a family that is not built in
     module.eval()
     return module, meta

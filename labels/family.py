@@ -44,6 +44,15 @@ class Family:
     assembly_class: str | None = None
     source: str = field(default="", compare=False)  # the file it was read from
 
+    def to_dict(self) -> dict:
+        """The family file's content (a dataset, checkpoint or bundle carries it for a family
+        that is not built in, so every later stage knows it without the file)."""
+        return {"format": FAMILY_FORMAT, "name": self.name, "functions": list(self.functions),
+                "classes": {f: list(c) for f, c in self.refined}, "region_names": dict(self.region_names),
+                "counts": {k: list(v) for k, v in self.counts}, "holes": list(self.holes),
+                "adjacent": [list(x) for x in self.adjacent], "directions_agree": [list(x) for x in self.directions_agree],
+                "required_meta": list(self.required_meta), "assembly_class": self.assembly_class}
+
     def classes_of(self, function: str) -> tuple[str, ...]:
         return dict(self.refined).get(function, ())
 
@@ -100,7 +109,7 @@ def family_from_dict(d: dict, where: str, function_names: tuple[str, ...]) -> Fa
     names = d.get("region_names") or {}
     if not isinstance(names, dict) or any(not isinstance(v, str) for v in names.values()):
         raise UserError(f"{where}: region_names maps a function (or hole) to a name pattern")
-    return Family(name, fns, refined, tuple(sorted(names.items())), tuple((k, (v[0], v[1])) for k, v in counts.items()),
+    return Family(name, fns, refined, tuple(sorted(names.items())), tuple((c, (counts[c][0], counts[c][1])) for c in cats if c in counts),
                   holes, _pairs(d, "adjacent", where, 2), tuple((a, b, float(x)) for a, b, x in agree),
                   tuple(d.get("required_meta") or ()), assembly, str(where))
 

@@ -43,18 +43,33 @@ def _builtin_families() -> dict:
 FAMILIES: dict = _builtin_families()
 
 
-def register_family(path) -> object:
-    """Read the family file ``path`` and add it to FAMILIES (again: a no-op); a name that
-    another file already defines is an error. Returns the Family."""
+def register_family(path=None, data: dict | None = None, source: str | None = None) -> object:
+    """Read the family file ``path`` (or take its parsed ``data``, from ``source``) and add
+    it to FAMILIES (again: a no-op); a name another file already defines differently is an
+    error. Returns the Family."""
     from funcbin.errors import UserError
-    from funcbin.labels.family import read_family
+    from funcbin.labels.family import family_from_dict, read_family
 
-    fam = read_family(path, tuple(BY_NAME))
+    fam = read_family(path, tuple(BY_NAME)) if data is None else family_from_dict(data, source or "family", tuple(BY_NAME))
     old = FAMILIES.get(fam.name)
     if old is not None and old != fam:
         raise UserError(f"{path}: family {fam.name!r} is already defined by {old.source}; give the new one another name")
     FAMILIES[fam.name] = fam
     return fam
+
+
+def family_defs(names) -> dict:
+    """``{name: family file content}`` of the families among ``names`` that are not built
+    in: what a dataset, a checkpoint and a bundle carry so later stages need no file."""
+    from funcbin.labels.family import BUILTIN
+
+    return {n: FAMILIES[n].to_dict() for n in sorted(set(names)) if n not in BUILTIN and n in FAMILIES}
+
+
+def register_family_defs(defs: dict | None, source: str) -> None:
+    """Register the families a dataset, checkpoint or bundle carries (``family_defs``)."""
+    for name, d in (defs or {}).items():
+        register_family(data=d, source=f"{source}: family_defs.{name}")
 
 
 def find_family(name: str, near=None, folders=()) -> object | None:

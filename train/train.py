@@ -21,6 +21,7 @@ import numpy as np
 from funcbin.config import from_dict, load_yaml, to_dict
 from funcbin.errors import UserError
 from funcbin.io import atomic_write, write_json, write_text
+from funcbin.labels import taxonomy
 from funcbin.train.curves import plot_curves
 from funcbin.train.data import AugConfig, DepthCocoDataset, collate, open_split
 from funcbin.train.model import ModelConfig, build_model
@@ -367,6 +368,7 @@ def _checkpoint(model, optimizer, scheduler, scaler, cfg, split, categories, rec
         "train_config": to_dict(cfg),
         "categories": categories,
         "family": split.family,
+        **({"family_defs": defs} if (defs := taxonomy.family_defs(split.family.split("+"))) else {}),
         "task": cfg.data.task,
         "input": {"encoding": "depth_u8", "p_min_m": split.p_min_m, "p_max_m": split.p_max_m,
                   "channels": cfg.data.channels},
