@@ -119,8 +119,9 @@ class DepthU8:
 @dataclass
 class EstimatorConfig:
     method: str = "function"
-    # region classes whose action regions are assembled (empty: every class)
-    action_classes: list[str] = field(default_factory=lambda: ["big_end"])
+    # region classes whose action regions are assembled ([]: every class); null: the
+    # assembly_class of the masks' family file (a rod: big_end; a family naming none: every class)
+    action_classes: list[str] | None = None
     action_point: str = "circle_fit"
     weights: Weights = field(default_factory=Weights)
     gripper: Gripper = field(default_factory=Gripper)

@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
 import numpy as np
 
@@ -243,6 +244,20 @@ def _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep=None):
     return cands
 
 
+def assembly_classes(masks: list[dict]) -> list[str]:
+    """The action classes to assemble when the config leaves them to the family: the
+    ``assembly_class`` of the family whose action classes the masks' classes are (a
+    rod's masks: ``[big_end]``); every class (``[]``) for masks of unrefined functions."""
+    from funcbin.labels import taxonomy
+
+    seen = {m.get("region_class") for m in masks if m.get("function") in ("action", "action_assist")} - {None}
+    for fam in taxonomy.FAMILIES.values():
+        refined = set(fam.classes_of("action")) | set(fam.classes_of("action_assist"))
+        if seen and seen <= refined and fam.assembly_class:
+            return [fam.assembly_class]
+    return []
+
+
 def action_points(depth_m, K, masks: list[dict], cfg: EstimatorConfig, T_world_cam,
                   objects: list[dict] | None = None) -> list[dict]:
     """Every action point the method measures in one image, without grasps: ``[{"position_world"
@@ -250,6 +265,8 @@ def action_points(depth_m, K, masks: list[dict], cfg: EstimatorConfig, T_world_c
     regions of the function masks (4.2.2, the classes of ``cfg.action_classes``);
     ``baseline``: the most visible hole inside each object mask (its hole detection). What a
     robot measures when it looks at a part it already holds (assembly's second look)."""
+    if cfg.action_classes is None:
+        cfg = replace(cfg, action_classes=assembly_classes(masks))
     depth = to_metres(depth_m, cfg)
     K = _check_inputs(depth, K, masks, objects)
     T = np.asarray(T_world_cam, dtype=np.float64)
@@ -297,6 +314,8 @@ def estimate(
     world points (needs ``T_world_cam``) where no grasp may be found again, within
     ``cfg.gripper.finger_width_m`` (a robot's failed grasps). Bad input raises UserError.
     """
+    if cfg.action_classes is None:
+        cfg = replace(cfg, action_classes=assembly_classes(masks))
     depth = to_metres(depth_m, cfg)
     K = _check_inputs(depth, K, masks, objects)
     objects = (

@@ -50,14 +50,18 @@ def _part_info(scene_json: dict, dataset: Path) -> tuple[str | None, dict[str, f
     return None, {}, None
 
 
-def assembly_categories(family: str | None, action_classes: list[str]) -> set[int] | None:
-    """COCO category ids of the holes to assemble; None = every hole."""
+def assembly_categories(family: str | None, action_classes: list[str] | None) -> set[int] | None:
+    """COCO category ids of the holes to assemble; None = every hole. ``action_classes``
+    None: the family's ``assembly_class``."""
+    if action_classes is None and family in taxonomy.FAMILIES:
+        cls = taxonomy.FAMILIES[family].assembly_class
+        action_classes = [cls] if cls else []
     if family is None or not action_classes or not taxonomy.FAMILIES[family].classes_of("action"):
         return None
     return {taxonomy.category_id(family, "action", c) for c in action_classes}
 
 
-def frame_truth(frame: dict, dataset: Path, action_classes: list[str]) -> dict:
+def frame_truth(frame: dict, dataset: Path, action_classes: list[str] | None) -> dict:
     """Ground truth of one frame for ``score_candidate``: holes (top centres, axes, radii,
     owner part ids), the grasping category ids and the maps."""
     sj = frame["scene"]

@@ -435,3 +435,24 @@ def test_split_at_steps_keeps_one_surface_whole_and_drops_slivers():
     sliver = mask & (cols < 42)  # a column past the step's: 40 pixels, under min_px, dropped
     assert (split_at_steps(sliver, depth, 0.004, 60)[0] == sliver).all()
     assert len(split_at_steps(sliver, depth, 0.004, 30)) == 2
+
+
+def test_the_holes_to_assemble_are_the_familys_unless_the_config_names_them():
+    from funcbin.estimator.estimate import assembly_classes
+
+    depth, inst, _, masks, _ = _scene([ROD])
+    assert assembly_classes(masks) == ["big_end"]  # a rod's: connecting_rod.yaml's assembly_class
+    est = estimate(depth, K, masks, EstimatorConfig())
+    assert len(est["candidates"]) == 1  # the big end's hole only
+    assert len(estimate(depth, K, masks, EstimatorConfig(action_classes=[]))["candidates"]) == 2
+    plain = [dict(m, region_class=None) for m in masks]  # a family that refines nothing: every hole
+    assert assembly_classes(plain) == []
+    taxonomy.register_family(data={"format": "funcbin-family/1", "name": "test_wheel",
+                                   "functions": ["grasping", "action", "action_assist"],
+                                   "classes": {"action": ["hub", "rim"], "action_assist": ["hub", "rim"]},
+                                   "assembly_class": "rim"}, source="test")
+    try:
+        assert assembly_classes([dict(m, region_class={"big_end": "hub", "small_end": "rim"}.get(m["region_class"]))
+                                 for m in masks]) == ["rim"]
+    finally:
+        taxonomy.FAMILIES.pop("test_wheel")

@@ -1,6 +1,6 @@
 # Estimator (paper 4.2): every key with its default. Lengths in metres, angles in radians.
 method: function          # function (the paper's method) | baseline ("without function", 5.1)
-action_classes: [big_end] # region classes of the action regions to assemble; [] = every class
+action_classes: null      # region classes of the action regions to assemble; [] = every class; null = the family's assembly_class (a rod: big_end)
 action_point: circle_fit  # hole centre: circle_fit (ring's inner circle) | centroid (of the hole's rays)
 weights:                  # eq. 2: SC = w1 normals + w2 (1 - nearest distance in m) + w3 object_recog
   w1: 1.0
