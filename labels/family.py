@@ -18,7 +18,7 @@ from funcbin.errors import UserError
 FAMILY_FORMAT = "funcbin-family/1"
 FAMILY_SUFFIX = ".family.yaml"
 BUILTIN_DIR = Path(__file__).resolve().parent / "families"
-BUILTIN = ("connecting_rod", "bolt")  # in this order: category tables list them so
+BUILTIN = ("connecting_rod", "bolt", "plate")  # in this order: category tables list them so
 KEYS = ("format", "name", "functions", "classes", "region_names", "counts", "holes", "adjacent",
         "directions_agree", "required_meta", "assembly_class")
 

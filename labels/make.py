@@ -66,6 +66,23 @@ class BoltSpec:
 BOLT = BoltSpec()
 
 
+@dataclass(frozen=True)
+class PlateSpec:
+    """A flat lug: a rectangular face (grasping) ending in a ring (action_assist) round
+    one hole (action) that goes onto a peg. The ring's outer diameter is the plate's width;
+    its centre at -x."""
+
+    name: str = "plate_A"
+    length_m: float = 0.080  # ring's outer edge to the face's far end
+    width_m: float = 0.036
+    thickness_m: float = 0.012  # a parallel gripper takes it by its long sides, as a rod's bar
+    hole_m: float = 0.020
+    segments: int = 64
+
+
+PLATE = PlateSpec()
+
+
 # ------------------------------------------------------------------------------ rods
 
 
@@ -134,7 +151,7 @@ def _merge_pieces(pieces: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
     keys = [_wall_keys(m) for m in pieces]
     drop = [set() for _ in pieces]
-    for ring in (1, 2):  # walls the bar shares with a ring are inside the part
+    for ring in range(1, len(pieces)):  # walls the bar shares with a ring are inside the part
         for k, fids in keys[ring].items():
             if k in keys[0]:
                 drop[ring].update(fids)
@@ -279,9 +296,44 @@ def make_bolt(spec: BoltSpec = BOLT) -> Part:
     return Part(spec.name, "bolt", mesh, vertex_function, vreg.astype(np.int32), regions, meta)
 
 
+def make_plate(spec: PlateSpec = PLATE) -> Part:
+    """A plate (family ``plate``, labels/families/plate.yaml): the face between the ring
+    and the far end, the ring round its hole; assembled by the hole onto a peg."""
+    import trimesh
+    from shapely.geometry import Polygon
+
+    r, t = spec.width_m / 2, spec.thickness_m
+    c = np.array([-spec.length_m / 2 + r, 0.0])
+    if spec.hole_m / 2 >= r or spec.length_m <= 2 * r:
+        raise ValueError(f"{spec.name}: hole wider than its ring, or no face beside the ring")
+    ang, outer = _circle_with(c, r, spec.segments, [math.pi / 2, -math.pi / 2])
+    inner = _circle_with(c, spec.hole_m / 2, max(24, int(spec.segments * 0.75)), [])[1]
+    ring = Polygon(outer, holes=[inner[::-1]])
+    far = spec.length_m / 2
+    face = Polygon(np.concatenate([_arc(ang, outer, math.pi / 2, -math.pi / 2), [[far, -r], [far, r]]]))
+    if not (ring.is_valid and face.is_valid):
+        raise ValueError(f"{spec.name}: invalid outline")
+    v, f, piece = _merge_pieces([_extrude(face, t), _extrude(ring, t)])
+    welded = trimesh.Trimesh(v, f, process=True)
+    if not welded.is_watertight:
+        raise RuntimeError(f"{spec.name}: generated mesh is not watertight")
+    centre = np.asarray(welded.center_mass, dtype=np.float64)
+    v = (v - centre).astype(np.float32).astype(np.float64)
+    fid = taxonomy.function_id
+    hole = Hole([c[0] - centre[0], c[1] - centre[1], float(t / 2 - centre[2])], [0, 0, 1], spec.hole_m, t)
+    regions = [Region(0, "face", "grasping", None, None, None), Region(1, "ring", "action_assist", None, hole, None),
+               Region(2, "hole", "action", None, hole, 1)]
+    meta = {"assembly_region": "hole", "shaft_diameter_m": round(spec.hole_m - CLEARANCE_M, 6),
+            "clearance_m": CLEARANCE_M, "length_m": spec.length_m, "width_m": spec.width_m,
+            "thickness_m": spec.thickness_m, "source": "labels.make"}
+    return Part(spec.name, "plate", trimesh.Trimesh(v, f, process=False),
+                np.array([fid("grasping"), fid("action_assist")], dtype=np.uint8)[piece], piece.astype(np.int32),
+                regions, meta)
+
+
 def builtin_parts() -> list[Part]:
-    """Rods A-D then the bolt."""
-    return [make_rod(s) for s in RODS] + [make_bolt()]
+    """Rods A-D, the bolt, then the plate."""
+    return [make_rod(s) for s in RODS] + [make_bolt(), make_plate()]
 
 
 def make_parts(out_dir: str | Path) -> list[Path]:

@@ -24,9 +24,9 @@ def plate_dataset(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("plate")
     (d / "painted").mkdir()
-    part = load_part(_painted_plate(d / "painted"), family="plate")
+    part = load_part(_painted_plate(d / "painted"), family="tab")
     save_part(part, d / "plate.ply")  # the sidecar names the family
-    shutil.copy(d / "painted" / "plate.family.yaml", d)  # and its file lies beside
+    shutil.copy(d / "painted" / "tab.family.yaml", d)  # and its file lies beside
     assert main(["parts", "check", str(d / "plate.ply")]) == 0
     cfg = load_config(None, {**TINY_DATASET_CONFIG, "scenes": 2, "parts_per_scene": [3, 4],
                              "splits": {"train": 0.5, "val": 0.0, "test": 0.5}, "parts": [str(d / "plate.ply")],
@@ -44,8 +44,8 @@ def test_a_family_file_goes_through_dataset_training_export_and_estimate(plate_d
     from funcbin.train.train import main as train
 
     man = json.loads((plate_dataset / "dataset.json").read_text())
-    assert man["family"] == "plate" and [c["name"] for c in man["categories"]] == ["grasping", "action", "action_assist"]
-    assert man["family_defs"]["plate"]["holes"] == ["action"]  # the family travels with the dataset
+    assert man["family"] == "tab" and [c["name"] for c in man["categories"]] == ["grasping", "action", "action_assist"]
+    assert man["family_defs"]["tab"]["holes"] == ["action"]  # the family travels with the dataset
     anns = json.loads((plate_dataset / "annotations" / "functions_train.json").read_text())["annotations"]
     assert {a["category_id"] for a in anns} >= {1, 3}  # faces and rings were drawn
     torch.set_num_threads(1)
@@ -56,7 +56,7 @@ def test_a_family_file_goes_through_dataset_training_export_and_estimate(plate_d
     train(cfg, plate_dataset, tmp_path / "run", show_progress=False)
     assert main(["export", "--checkpoint", str(tmp_path / "run" / "last.pt"), "--out", str(tmp_path / "plate.pt"),
                  "--samples", "1"]) == 0
-    assert json.loads((tmp_path / "plate.json").read_text())["family_defs"]["plate"]["name"] == "plate"
+    assert json.loads((tmp_path / "plate.json").read_text())["family_defs"]["tab"]["name"] == "tab"
     # a fresh process knows the family only from the bundle and the dataset
     scene = man["splits"]["test"][0]
     r = subprocess.run([sys.executable, "-m", "funcbin.cli", "estimate", "--model", str(tmp_path / "plate.pt"),

@@ -92,7 +92,7 @@ def test_a_deep_bore_whose_wall_and_sides_outweigh_its_end_faces():
 def _painted_plate(folder):
     """A CAD plate (80 x 40 x 6 mm, a 10 mm hole 25 mm off its centre), subdivided so it can
     be painted: the ring within 12 mm of the hole's axis yellow, the rest blue; written as
-    PLY with the plate family's file beside it."""
+    PLY with the tab family's file beside it (tests/data/families/tab.family.yaml)."""
     import shutil
     from pathlib import Path
 
@@ -107,7 +107,7 @@ def _painted_plate(folder):
     m.visual = trimesh.visual.ColorVisuals(m, vertex_colors=rgba)
     path = Path(folder) / "plate.ply"
     m.export(path)
-    shutil.copy(Path(__file__).parent / "data" / "families" / "plate.family.yaml", Path(folder))
+    shutil.copy(Path(__file__).parent / "data" / "families" / "tab.family.yaml", Path(folder))
     return path
 
 
@@ -116,16 +116,16 @@ def test_a_family_that_is_only_a_file_beside_the_part_is_checked_by_its_rules(tm
     from funcbin.labels import check_part, load_part, taxonomy
 
     path = _painted_plate(tmp_path)
-    part = load_part(path, family="plate")
-    assert part.family == "plate" and taxonomy.categories("plate")[1]["name"] == "action"
+    part = load_part(path, family="tab")
+    assert part.family == "tab" and taxonomy.categories("tab")[1]["name"] == "action"
     assert [r.name for r in part.regions] == ["face", "ring", "hole"]
     hole = part.region("hole").hole
     assert np.linalg.norm(hole.centre - [0.025, 0.0, 0.0]) < 5e-4 and hole.diameter_m == pytest.approx(0.01, abs=5e-4)
     assert not [f for f in check_part(part) if f.level == "error"], check_part(part)
-    assert main(["parts", "check", str(path), "--family", "plate"]) == 0
+    assert main(["parts", "check", str(path), "--family", "tab"]) == 0
     # the family's rules are the file's: asking for two holes makes the same part fail
-    text = (tmp_path / "plate.family.yaml").read_text().replace("action: [1, 1]", "action: [2, 2]")
-    (tmp_path / "two_holes.family.yaml").write_text(text.replace("name: plate", "name: two_holes"))
+    text = (tmp_path / "tab.family.yaml").read_text().replace("action: [1, 1]", "action: [2, 2]")
+    (tmp_path / "two_holes.family.yaml").write_text(text.replace("name: tab", "name: two_holes"))
     findings = check_part(load_part(path, family="two_holes"))
     assert any("needs exactly 2 action region(s), found 1" in f.message for f in findings)
 
@@ -134,10 +134,10 @@ def test_a_bad_family_file_is_one_line_naming_the_key(tmp_path, capsys):
     from funcbin.cli import main
 
     path = _painted_plate(tmp_path)
-    fam = tmp_path / "plate.family.yaml"
+    fam = tmp_path / "tab.family.yaml"
     fam.write_text(fam.read_text().replace("holes: [action]", "holes: [action]\nhole_count: 1"))
-    assert main(["parts", "check", str(path), "--family", "plate"]) == 2
+    assert main(["parts", "check", str(path), "--family", "tab"]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "plate.family.yaml" in err and "unknown key 'hole_count'" in err
+    assert len(err.splitlines()) == 1 and "tab.family.yaml" in err and "unknown key 'hole_count'" in err
     assert main(["parts", "check", str(path), "--family", "gear"]) == 2
     assert "gear.family.yaml" in capsys.readouterr().err  # where a file for it would go

@@ -16,10 +16,10 @@ PARTS_DIR = Path(__file__).resolve().parents[1] / "labels" / "parts"
 
 def test_check_builtins_exit_0(capsys):
     files = [str(p) for p in sorted(PARTS_DIR.glob("*.ply"))]
-    assert len(files) == 5
+    assert len(files) == 6  # rods A-D, the bolt, the plate
     assert main(["parts", "check", *files]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert len(out) == 5 and all(": ok: " in line for line in out)
+    assert len(out) == 6 and all(": ok: " in line for line in out)
 
 
 def test_check_bad_inputs_exit_2_one_line_each(tmp_path, capsys):
