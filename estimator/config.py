@@ -128,7 +128,9 @@ class EstimatorConfig:
     graspability: Graspability = field(default_factory=Graspability)
     depth_u8: DepthU8 = field(default_factory=DepthU8)
     mask_threshold: float | None = None  # model mask probability -> bool; None: the model's own (model.json)
-    min_score: float = 0.5  # model detections below this are dropped
+    # model detections below this are dropped: 0.8 was chosen on the val split of the joint
+    # model (0.5: 78.8 % of frames G and A on one part, 0.8: 88.6 %; docs/experiments/2026-12-18-joint-8-epochs.md)
+    min_score: float = 0.8
     min_region_px: int = 30  # regions (and holes) smaller than this are ignored
     plane_inlier_m: float = 0.003  # ring top-surface inliers for the circle fit
     # top-face inliers of the RANSAC plane giving G's approach (and the long axis)

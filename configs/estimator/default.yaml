@@ -29,7 +29,7 @@ depth_u8:                 # eq. 1 range for depth given as 8-bit images
   p_min_m: 0.5
   p_max_m: 1.5
 mask_threshold: null      # model mask probability -> mask; null: the model's own (its model.json)
-min_score: 0.5            # model detections below this score are dropped
+min_score: 0.8            # model detections below this score are dropped (0.8: chosen on the val split, docs/experiments/2026-12-18-joint-8-epochs.md)
 min_region_px: 30         # smaller regions (and holes) are ignored
 plane_inlier_m: 0.003     # ring top-face inliers for the hole's plane and circle fit
 approach_inlier_m: 0.002  # top-face inliers of the RANSAC plane giving G's approach and long axis
