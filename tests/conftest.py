@@ -64,3 +64,26 @@ def syn(tmp_path_factory):
     from funcbin.train.synthetic import write_dataset
 
     return write_dataset(tmp_path_factory.mktemp("syn") / "ds", n_train=4, n_val=2, n_empty=1)
+
+
+# -- assembly ---------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def rod(tmp_path_factory):
+    """Rod A lying flat on the floor of an empty bin: (part, TrialScene, T_world_part, top z)."""
+    import numpy as np
+
+    from funcbin.assembly.trial import TrialScene
+    from funcbin.datagen.decompose import collision_obj
+    from funcbin.labels import load_part
+
+    part = load_part("labels/parts/rod_A.ply")
+    obj = collision_obj(part, tmp_path_factory.mktemp("hulls"))
+    lo, hi = np.asarray(part.mesh.bounds)
+    T = np.eye(4)
+    T[2, 3] = -lo[2] + 2e-4  # flat on the floor
+    bin_spec = {"inner_size_m": [0.4, 0.3], "wall_height_m": 0.12, "wall_thickness_m": 0.05}  # test_assembly.BIN
+    scene = TrialScene(part, str(obj), [(1, T)], bin_spec)
+    top = float(hi[2] - lo[2])  # world z of the rod's top face
+    return part, scene, T, top
+
+
