@@ -172,10 +172,24 @@ def _merge_pieces(pieces: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return v, f, piece
 
 
+def _centred_solid(name: str, pieces: list):
+    """(mesh, piece index per vertex, centre of mass (3,) it was moved by) of extruded pieces
+    joined by ``_merge_pieces``: watertight once welded, origin at the centre of mass,
+    vertices as float32 (what a PLY holds)."""
+    import trimesh
+
+    v, f, piece = _merge_pieces(pieces)
+    welded = trimesh.Trimesh(v, f, process=True)
+    if not welded.is_watertight:
+        raise RuntimeError(f"{name}: generated mesh is not watertight")
+    centre = np.asarray(welded.center_mass, dtype=np.float64)
+    v = (v - centre).astype(np.float32).astype(np.float64)
+    return trimesh.Trimesh(v, f, process=False), piece, centre
+
+
 def make_rod(spec: RodSpec) -> Part:
     """A connecting rod: bar (grasping) between a big-end and a small-end ring
     (action_assist), each around a hole (action, no vertices)."""
-    import trimesh
     from shapely.geometry import Polygon
 
     L, t = spec.length_m, spec.thickness_m
@@ -206,14 +220,7 @@ def make_rod(spec: RodSpec) -> Part:
         raise ValueError(f"{spec.name}: invalid outline")
 
     pieces = [_extrude(bar, t), _extrude(ring1, t), _extrude(ring2, t)]
-    v, f, piece = _merge_pieces(pieces)
-
-    welded = trimesh.Trimesh(v, f, process=True)
-    if not welded.is_watertight:
-        raise RuntimeError(f"{spec.name}: generated mesh is not watertight")
-    centre = np.asarray(welded.center_mass, dtype=np.float64)
-    v = (v - centre).astype(np.float32).astype(np.float64)
-    mesh = trimesh.Trimesh(v, f, process=False)
+    mesh, piece, centre = _centred_solid(spec.name, pieces)
 
     fid = taxonomy.function_id
     vertex_function = np.array([fid("grasping"), fid("action_assist"), fid("action_assist")], dtype=np.uint8)[piece]
@@ -299,7 +306,6 @@ def make_bolt(spec: BoltSpec = BOLT) -> Part:
 def make_plate(spec: PlateSpec = PLATE) -> Part:
     """A plate (family ``plate``, labels/families/plate.yaml): the face between the ring
     and the far end, the ring round its hole; assembled by the hole onto a peg."""
-    import trimesh
     from shapely.geometry import Polygon
 
     r, t = spec.width_m / 2, spec.thickness_m
@@ -313,12 +319,7 @@ def make_plate(spec: PlateSpec = PLATE) -> Part:
     face = Polygon(np.concatenate([_arc(ang, outer, math.pi / 2, -math.pi / 2), [[far, -r], [far, r]]]))
     if not (ring.is_valid and face.is_valid):
         raise ValueError(f"{spec.name}: invalid outline")
-    v, f, piece = _merge_pieces([_extrude(face, t), _extrude(ring, t)])
-    welded = trimesh.Trimesh(v, f, process=True)
-    if not welded.is_watertight:
-        raise RuntimeError(f"{spec.name}: generated mesh is not watertight")
-    centre = np.asarray(welded.center_mass, dtype=np.float64)
-    v = (v - centre).astype(np.float32).astype(np.float64)
+    mesh, piece, centre = _centred_solid(spec.name, [_extrude(face, t), _extrude(ring, t)])
     fid = taxonomy.function_id
     hole = Hole([c[0] - centre[0], c[1] - centre[1], float(t / 2 - centre[2])], [0, 0, 1], spec.hole_m, t)
     regions = [Region(0, "face", "grasping", None, None, None), Region(1, "ring", "action_assist", None, hole, None),
@@ -326,7 +327,7 @@ def make_plate(spec: PlateSpec = PLATE) -> Part:
     meta = {"assembly_region": "hole", "shaft_diameter_m": round(spec.hole_m - CLEARANCE_M, 6),
             "clearance_m": CLEARANCE_M, "length_m": spec.length_m, "width_m": spec.width_m,
             "thickness_m": spec.thickness_m, "source": "labels.make"}
-    return Part(spec.name, "plate", trimesh.Trimesh(v, f, process=False),
+    return Part(spec.name, "plate", mesh,
                 np.array([fid("grasping"), fid("action_assist")], dtype=np.uint8)[piece], piece.astype(np.int32),
                 regions, meta)
 
