@@ -4,8 +4,8 @@ A family names the functions its parts have, the region classes that refine a fu
 into categories of their own, its regions' names, the consistency rules (how many
 regions of each category, which are holes, which functions touch, which directions
 agree) and the region class that goes into assembly. The built-in families are files in
-``labels/families/``; a new one is a file beside the part (``<family>.family.yaml``)
-or in a folder given to ``--families``. docs/labels.md "A family is a file".
+``labels/families/``; a new one is a file beside the part (``<family>.family.yaml``).
+docs/labels.md "A family is a file".
 """
 
 from __future__ import annotations

@@ -39,7 +39,8 @@ def _builtin_families() -> dict:
 
 
 # every family funcbin knows: the built-in files (labels/families/), then those registered
-# (a part's own family file, --families): name -> labels.family.Family
+# (a part's own family file; a dataset's, checkpoint's or bundle's family_defs):
+# name -> labels.family.Family
 FAMILIES: dict = _builtin_families()
 
 
@@ -50,10 +51,11 @@ def register_family(path=None, data: dict | None = None, source: str | None = No
     from funcbin.errors import UserError
     from funcbin.labels.family import family_from_dict, read_family
 
-    fam = read_family(path, tuple(BY_NAME)) if data is None else family_from_dict(data, source or "family", tuple(BY_NAME))
+    where = str(path) if data is None else (source or "family")
+    fam = read_family(path, tuple(BY_NAME)) if data is None else family_from_dict(data, where, tuple(BY_NAME))
     old = FAMILIES.get(fam.name)
     if old is not None and old != fam:
-        raise UserError(f"{path}: family {fam.name!r} is already defined by {old.source}; give the new one another name")
+        raise UserError(f"{where}: family {fam.name!r} is already defined by {old.source}; give the new one another name")
     FAMILIES[fam.name] = fam
     return fam
 
@@ -72,16 +74,15 @@ def register_family_defs(defs: dict | None, source: str) -> None:
         register_family(data=d, source=f"{source}: family_defs.{name}")
 
 
-def find_family(name: str, near=None, folders=()) -> object | None:
-    """Family ``name``: ``<name>.family.yaml`` beside the file ``near`` or in one of
-    ``folders`` (read and registered), else a known one; None when there is none."""
+def find_family(name: str, near=None) -> object | None:
+    """Family ``name``: ``<name>.family.yaml`` beside the file ``near`` (read and
+    registered), else a known one; None when there is none."""
     from pathlib import Path
 
     from funcbin.labels.family import FAMILY_SUFFIX
 
-    dirs = ([Path(near).parent] if near is not None else []) + [Path(f) for f in folders]
-    for d in dirs:
-        p = d / f"{name}{FAMILY_SUFFIX}"
+    if near is not None:
+        p = Path(near).parent / f"{name}{FAMILY_SUFFIX}"
         if p.is_file():
             return register_family(p)
     return FAMILIES.get(name)

@@ -1,6 +1,6 @@
 # A part family as data (funcbin-family/1). funcbin reads this file for the built-in
-# connecting rods; a new family is a file like it, named <name>.family.yaml beside the part
-# (or in configs/families/, passed with --families). docs/labels.md "A family is a file".
+# connecting rods; a new family is a file like it, named <name>.family.yaml beside the part.
+# docs/labels.md "A family is a file".
 format: funcbin-family/1
 name: connecting_rod
 # the functions its parts have (taxonomy order: grasping, action, action_assist)
