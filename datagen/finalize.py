@@ -106,7 +106,7 @@ def finalize(out_dir: str | Path, cfg: DatasetConfig) -> Path:
                 "boxes": [{"centre": c.tolist(), "half_extents": h.tolist()} for c, h in boxes]},
         "camera": {"K": cfg.camera.K().tolist(), "width": cfg.camera.width, "height": cfg.camera.height},
         "family": families[0], "categories": categories, "object_categories": object_categories,
-        **({"family_defs": taxonomy.family_defs(families)} if taxonomy.family_defs(families) else {}),
+        **({"family_defs": defs} if (defs := taxonomy.family_defs(families)) else {}),
         "splits": splits, "counts": counts,
         "encoding": {"name": "depth_u8", "p_min_m": cfg.encoding.p_min_m, "p_max_m": cfg.encoding.p_max_m},
     }

@@ -206,9 +206,9 @@ def _candidate(x, y, obj, objects, peak, G, score, depth, K, cfg, T_world_cam) -
     # grasping region and the action region's ring
     whole = objects[obj]["mask"] if obj is not None else y.mask | x.support
     return Candidate(G=G, A=Action.at(x.action_point, T_world_cam), pair_score=score,
-                        grasp_confidence=float(peak.confidence), grasping_index=y.index, action_index=x.index,
-                        part_id=part, covered=covered_fraction(whole, depth, K, cfg),
-                        open_ring=bool(x.extra.get("open_ring")))
+                     grasp_confidence=float(peak.confidence), grasping_index=y.index, action_index=x.index,
+                     part_id=part, covered=covered_fraction(whole, depth, K, cfg),
+                     open_ring=bool(x.extra.get("open_ring")))
 
 
 def _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep=None):
@@ -239,8 +239,8 @@ def _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep=None):
         if peak is None:
             continue
         cands.append(Candidate(G=G, A=Action.at(hole.action_point, T_world_cam), pair_score=None,
-                                  grasp_confidence=float(peak.confidence), grasping_index=i, action_index=i,
-                                  part_id=o.get("part_id"), covered=covered_fraction(mask, depth, K, cfg)))
+                               grasp_confidence=float(peak.confidence), grasping_index=i, action_index=i,
+                               part_id=o.get("part_id"), covered=covered_fraction(mask, depth, K, cfg)))
     return cands
 
 
@@ -258,6 +258,11 @@ def assembly_classes(masks: list[dict]) -> list[str]:
     return []
 
 
+def _with_assembly_classes(cfg: EstimatorConfig, masks: list[dict]) -> EstimatorConfig:
+    """``cfg`` with ``action_classes`` resolved from the masks' family when it is null."""
+    return cfg if cfg.action_classes is not None else replace(cfg, action_classes=assembly_classes(masks))
+
+
 def action_points(depth_m, K, masks: list[dict], cfg: EstimatorConfig, T_world_cam,
                   objects: list[dict] | None = None) -> list[dict]:
     """Every action point the method measures in one image, without grasps: ``[{"position_world"
@@ -265,8 +270,7 @@ def action_points(depth_m, K, masks: list[dict], cfg: EstimatorConfig, T_world_c
     regions of the function masks (4.2.2, the classes of ``cfg.action_classes``);
     ``baseline``: the most visible hole inside each object mask (its hole detection). What a
     robot measures when it looks at a part it already holds (assembly's second look)."""
-    if cfg.action_classes is None:
-        cfg = replace(cfg, action_classes=assembly_classes(masks))
+    cfg = _with_assembly_classes(cfg, masks)
     depth = to_metres(depth_m, cfg)
     K = _check_inputs(depth, K, masks, objects)
     T = np.asarray(T_world_cam, dtype=np.float64)
@@ -314,8 +318,7 @@ def estimate(
     world points (needs ``T_world_cam``) where no grasp may be found again, within
     ``cfg.gripper.finger_width_m`` (a robot's failed grasps). Bad input raises UserError.
     """
-    if cfg.action_classes is None:
-        cfg = replace(cfg, action_classes=assembly_classes(masks))
+    cfg = _with_assembly_classes(cfg, masks)
     depth = to_metres(depth_m, cfg)
     K = _check_inputs(depth, K, masks, objects)
     objects = (
