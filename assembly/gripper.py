@@ -43,6 +43,11 @@ class GripperConfig:
     # grip force and can still close them further; False: a force-bounded position motor that
     # a levered or twisting part pushes open (rounds 1-5)
     self_locking: bool = True
+    # Bullet friction anchors on the pads: the contact's friction point stays where the pad
+    # first gripped (static friction) instead of being re-found each step, where a part
+    # touched at one point creeps and pivots out of the pads (a plate held by its edges
+    # falls out in the lift without them). False: as the rods' trials were measured
+    friction_anchor: bool = False
 
     def __post_init__(self):
         if not 0.01 <= self.stroke_m <= 0.3:
@@ -102,7 +107,8 @@ class Gripper:
         )
         for link in (0, 1):
             pb.changeDynamics(self.body, link, lateralFriction=c.pad_friction,
-                              spinningFriction=c.pad_spinning_friction, physicsClientId=client)
+                              spinningFriction=c.pad_spinning_friction,
+                              frictionAnchor=int(c.friction_anchor), physicsClientId=client)
         pb.changeDynamics(self.body, -1, lateralFriction=0.5, physicsClientId=client)
         pb.changeDynamics(self.body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
                           physicsClientId=client)

@@ -32,7 +32,7 @@ from funcbin.io import write_text
 
 log = logging.getLogger(__name__)
 
-VERSION = 1  # bump when the decomposition output changes for the same inputs
+VERSION = 2  # bump when the decomposition output changes for the same inputs
 METHODS = ("auto", "regions", "coacd")
 
 
@@ -113,10 +113,11 @@ def region_hulls(part, sectors: int = 16, open_holes: bool = True) -> list:
 
     A wedge is cut from the ring's triangles with two planes through the hole axis
     (trimesh slice_faces_plane), so its hull is exact at the cut; the wedges' boundaries
-    start at the part's +x direction projected onto the hole plane.
+    start at the part's +x direction projected onto the hole plane. A region around part
+    of a ring (a plate's face that wraps its hole), whose one hull would fill the bore, is
+    cut into wedges about that hole the same way.
     """
     import trimesh
-    from trimesh.intersections import slice_faces_plane
 
     if sectors < 3:
         raise ValueError("sectors must be >= 3")
@@ -124,32 +125,21 @@ def region_hulls(part, sectors: int = 16, open_holes: bool = True) -> list:
     faces = np.asarray(part.mesh.faces)
     face_region = np.asarray(part.vertex_region)[faces[:, 0]]
     hulls = []
+    rings = [r.hole for r in part.regions if r.hole is not None]
     for region in part.regions:
         sel = faces[face_region == region.id]
         if len(sel) == 0:
             continue  # a hole's action region has no vertices
-        if region.hole is None:
-            pieces = [verts[np.unique(sel)]]
-        else:
-            c = np.asarray(region.hole.centre, dtype=np.float64)
-            e1, e2 = _basis(region.hole.axis)
+        if region.hole is not None:
             pieces = []
-            for i in range(sectors):
-                t0, t1 = 2 * np.pi * i / sectors, 2 * np.pi * (i + 1) / sectors
-                n0 = -np.sin(t0) * e1 + np.cos(t0) * e2  # keep angle >= t0
-                n1 = np.sin(t1) * e1 - np.cos(t1) * e2  # keep angle <= t1
-                v, f = verts, sel
-                for n in (n0, n1):
-                    out = slice_faces_plane(v, f, n, c)
-                    v, f = out[0], out[1]
-                    if len(f) == 0:
-                        break
-                if len(f):
-                    pts = v[np.unique(f)]
-                    if open_holes:
-                        on_cut = (np.abs((pts - c) @ n0) < 1e-7) | (np.abs((pts - c) @ n1) < 1e-7)
-                        pts = _open_chord(pts, on_cut, c, region.hole, sectors)
-                    pieces.append(pts)
+            for pts, on_cut in _sector_points(verts, sel, region.hole, sectors):
+                pieces.append(_open_chord(pts, on_cut, region.hole, sectors) if open_holes else pts)
+        else:
+            pts = verts[np.unique(sel)]
+            # a region that wraps part of a ring (a lug's face around its hole) is concave:
+            # its one hull would fill the bore, so it is cut into wedges about that hole too
+            hole = next((h for h in rings if _fills_bore(pts, h)), None)
+            pieces = [pts] if hole is None else [p for p, _ in _sector_points(verts, sel, hole, sectors)]
         for pts in pieces:
             if len(pts) < 4 or np.linalg.matrix_rank(pts - pts.mean(0), tol=1e-7) < 3:
                 continue
@@ -159,7 +149,47 @@ def region_hulls(part, sectors: int = 16, open_holes: bool = True) -> list:
     return hulls
 
 
-def _open_chord(pts: np.ndarray, on_cut: np.ndarray, c: np.ndarray, hole, sectors: int) -> np.ndarray:
+def _sector_points(verts: np.ndarray, sel: np.ndarray, hole, sectors: int) -> list:
+    """The faces ``sel`` of ``verts`` cut into ``sectors`` wedges about ``hole``'s axis: per
+    non-empty wedge ``(points (n, 3), on a cut plane (n,) bool)``."""
+    from trimesh.intersections import slice_faces_plane
+
+    c = np.asarray(hole.centre, dtype=np.float64)
+    e1, e2 = _basis(hole.axis)
+    out = []
+    for i in range(sectors):
+        t0, t1 = 2 * np.pi * i / sectors, 2 * np.pi * (i + 1) / sectors
+        n0 = -np.sin(t0) * e1 + np.cos(t0) * e2  # keep angle >= t0
+        n1 = np.sin(t1) * e1 - np.cos(t1) * e2  # keep angle <= t1
+        v, f = verts, sel
+        for n in (n0, n1):
+            v, f = slice_faces_plane(v, f, n, c)[:2]
+            if len(f) == 0:
+                break
+        if len(f):
+            pts = v[np.unique(f)]
+            out.append((pts, (np.abs((pts - c) @ n0) < 1e-7) | (np.abs((pts - c) @ n1) < 1e-7)))
+    return out
+
+
+def _fills_bore(points: np.ndarray, hole, n: int = 16) -> bool:
+    """Whether the convex hull of ``points`` reaches into ``hole``'s bore (points at half its
+    radius, over its depth)."""
+    from scipy.spatial import ConvexHull
+
+    if len(points) < 4 or np.linalg.matrix_rank(points - points.mean(0), tol=1e-7) < 3:
+        return False
+    a = np.asarray(hole.axis, np.float64) / np.linalg.norm(hole.axis)
+    e1, e2 = _basis(a)
+    t = 2 * np.pi * np.arange(n) / n
+    ring = 0.5 * hole.diameter_m / 2 * (np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2)
+    along = np.linspace(-0.25, 0.25, 3)[:, None, None] * hole.depth_m * a
+    probe = (np.asarray(hole.centre, np.float64) + ring[None] + along).reshape(-1, 3)
+    eq = ConvexHull(points).equations
+    return bool(np.any(np.all(probe @ eq[:, :3].T + eq[:, 3] <= -1e-9, axis=1)))
+
+
+def _open_chord(pts: np.ndarray, on_cut: np.ndarray, hole, sectors: int) -> np.ndarray:
     """Make a ring wedge's inner face the tangent to the hole at the wedge's middle.
 
     Points nearer the axis than ``r_out = r / cos(pi / sectors)`` are dropped, except
@@ -168,6 +198,7 @@ def _open_chord(pts: np.ndarray, on_cut: np.ndarray, c: np.ndarray, hole, sector
     (coverage 0) while the ring loses a sliver of its inner wall near each cut
     (``r (1 / cos(pi / sectors) - 1)`` deep at most); the outer side stays exact.
     """
+    c = np.asarray(hole.centre, dtype=np.float64)
     a = np.asarray(hole.axis, np.float64) / np.linalg.norm(hole.axis)
     r = hole.diameter_m / 2
     rel = pts - c

@@ -74,7 +74,8 @@ class Graspability:
     obliquely, turning the part in the grip), the map computed at that angle only and
     the ``orientations`` searched only when it collides everywhere; regions whose
     in-plane variance ratio is below ``min_elongation`` have no long axis and get the
-    search; ``border``: what lies outside the image where the fingers would reach
+    search, unless ``toward_action``: then the line from the region to the action point
+    it pairs with is the long axis (a lug's face and its hole); ``border``: what lies outside the image where the fingers would reach
     (``blocked``: a wall, no grasp reaches out of the picture; ``free``: nothing).
     """
 
@@ -85,6 +86,7 @@ class Graspability:
     min_contact_fraction: float = 0.1
     across_long_axis: bool = True
     min_elongation: float = 2.0
+    toward_action: bool = True
     border: str = "blocked"  # outside the image: blocked (no finger goes there) | free
 
     def __post_init__(self):

@@ -129,15 +129,21 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
         )
     use_obj = bool(objects) and w.w3 != 0
     obj_g = [_object_of(g, objects, cfg.same_object_fraction) for g in grasping] if use_obj else None
-    peaks: dict[int, tuple] = {}
+    hints: dict[int, tuple | None] = {}
+    peaks: dict = {}
     cands = []
     batch = list(enumerate(action))
     while batch:
         for j, x, i, score in _pairs(batch, grasping, objects if use_obj else None, obj_g, K, cfg):
-            if i not in peaks:
-                g = grasping[i]
-                peaks[i] = clear_grasp(depth, K, g.mask, cfg, g.bbox, across_jaw(g.points, K, cfg), T_world_cam, keep)
-            peak, G = peaks[i]
+            g = grasping[i]
+            if i not in hints:
+                hints[i] = across_jaw(g.points, K, cfg)
+            # a region with no long axis of its own closes across the line to this A
+            key = i if hints[i] is not None else (i, j)
+            if key not in peaks:
+                hint = hints[i] if hints[i] is not None else across_jaw(g.points, K, cfg, x.action_point)
+                peaks[key] = clear_grasp(depth, K, g.mask, cfg, g.bbox, hint, T_world_cam, keep)
+            peak, G = peaks[key]
             if peak is None:
                 log.debug("action region %d: its grasping region %d has no graspable position", j, i)
                 continue

@@ -21,14 +21,17 @@ def box_distances(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return np.linalg.norm(gap, axis=1)
 
 
-def across_jaw(points: np.ndarray, K: np.ndarray, cfg: EstimatorConfig):
+def across_jaw(points: np.ndarray, K: np.ndarray, cfg: EstimatorConfig, toward=None):
     """Jaw direction across the grasp region's long axis: ``(jaw (3,) camera frame,
     jaw angle in the image (rad, [0, pi)))``, or None when the region has no long axis.
 
     A parallel gripper closing on a bar obliquely squares it between its pads: the part
     turns in the grip and whatever the robot measured on it (A) moves. So the jaws
     close across the region's principal axis: PCA of its top-face points (RANSAC plane,
-    side walls out) in that plane; the jaw axis is normal x long axis.
+    side walls out) in that plane; the jaw axis is normal x long axis. ``toward`` (3,):
+    the action point the region pairs with; a region with no long axis of its own (a
+    lug's face, about as long as wide) takes the line from its centre to it as the long
+    axis (``graspability.toward_action``), the way the part runs from its grip to its hole.
     """
     gcfg = cfg.graspability
     if not gcfg.across_long_axis or len(points) < 10:
@@ -38,13 +41,19 @@ def across_jaw(points: np.ndarray, K: np.ndarray, cfg: EstimatorConfig):
     if len(top) < 10:
         return None
     axis, elong = geometry.long_axis(top, n)
+    c = top.mean(axis=0)
     if elong < gcfg.min_elongation:
-        return None
+        if toward is None or not gcfg.toward_action:
+            return None
+        axis = np.asarray(toward, dtype=np.float64) - c
+        axis -= (axis @ n) * n
+        if np.linalg.norm(axis) < 1e-3:
+            return None
+        axis /= np.linalg.norm(axis)
     jaw = np.cross(n, axis)
     jaw /= np.linalg.norm(jaw)
     from funcbin.depth import project
 
-    c = top.mean(axis=0)
     uv = project(np.vstack([c, c + 0.01 * jaw]), K)
     d = uv[1] - uv[0]
     return jaw, float(np.arctan2(d[1], d[0]) % np.pi)

@@ -319,3 +319,25 @@ def test_the_second_look_measures_A_on_the_held_part_and_corrects_a_wrong_estima
 
     res = run_trial(scene, est, TrialConfig(), look=blind)
     assert res.reason == "missed_shaft" and res.look_mm is None
+
+
+def test_a_plate_held_by_its_edges_goes_onto_its_peg(tmp_path):
+    # the plate's trial config: pads with friction anchors (a plate touched at one point per
+    # pad pivots out of them in the lift without); jaws across the plate, G on its face
+    from funcbin.assembly.config import load_trials_config
+    from funcbin.datagen.decompose import collision_obj
+    from funcbin.labels import load_part
+
+    part = load_part("labels/parts/plate_A.ply")
+    lo, hi = np.asarray(part.mesh.bounds)
+    T = np.eye(4)
+    T[2, 3] = -lo[2] + 2e-4
+    scene = TrialScene(part, str(collision_obj(part, tmp_path)), [(1, T)], BIN)
+    cfg = load_trials_config("configs/trials/plate.yaml").trial
+    assert cfg.gripper.friction_anchor
+    _, hole = assembly_hole(part)
+    a_world = T[:3, :3] @ hole.centre + T[:3, 3]
+    res = run_trial(scene, _estimate([0.0, 0.0], hi[2] - lo[2], [0.0, 1.0, 0.0], a_world, opening=None), cfg)
+    assert res.success, res
+    assert res.hole_offset_m <= part.meta["clearance_m"]
+    assert max(deg for _, deg in res.grip.values()) < 5.0  # it did not turn in the grip

@@ -60,6 +60,23 @@ def test_decomposition_keeps_holes_open(parts, cache, name):
     assert decompose._inside_any(v[keep], hulls, tol=1e-6).all()
 
 
+def test_a_face_wrapped_round_a_hole_is_cut_into_wedges_that_leave_it_open(cache):
+    # the plate's face meets its ring in a half circle: one hull of the face fills half the
+    # bore (the decomposition then fell back to CoACD's hulls, which bulge past the part's
+    # sides); cut into wedges about the hole, the hulls are exact and the hole open
+    part = labels.load_part("labels/parts/plate_A.ply")
+    face = part.region("face")
+    faces = np.asarray(part.mesh.faces)
+    on_face = np.asarray(part.vertex_region)[faces[:, 0]] == face.id
+    one_hull = part.mesh.vertices[np.unique(faces[on_face])]
+    assert decompose.hole_coverage(part, [one_hull])["hole"] > 0.2
+    hulls = decompose.read_obj_hulls(decompose.collision_obj(part, cache))  # method auto
+    assert decompose.hole_coverage(part, hulls) == {"hole": 0.0}
+    assert decompose.excess_volume(part, hulls) < 0.01
+    lo, hi = np.asarray(part.mesh.bounds)
+    assert all((h.min(0) >= lo - 1e-6).all() and (h.max(0) <= hi + 1e-6).all() for h in hulls)
+
+
 def test_coarse_hulls_would_fill_the_hole(parts):
     # the measure can fail: one convex hull of the rod covers both holes completely
     part = parts["rod_B"]

@@ -9,7 +9,7 @@ from test_estimator import ROD, K, _scene
 
 from funcbin.errors import UserError
 from funcbin.estimator import synthetic as S
-from funcbin.estimator.config import EstimatorConfig
+from funcbin.estimator.config import EstimatorConfig, load_config
 from funcbin.estimator.estimate import estimate
 
 
@@ -65,6 +65,24 @@ def test_squaring_turn_is_the_angle_the_pads_turn_an_oblique_bar():
         assert np.isclose(squaring_turn(down, jaw, -across), a)  # either sign of "across"
         assert np.isclose(squaring_turn(-down, jaw, across), -a)  # about the other approach
     assert squaring_turn(down, across, None) == 0.0  # no long axis: nothing to square
+
+
+def test_a_region_without_a_long_axis_closes_across_the_line_to_its_hole():
+    from funcbin.estimator.grasp import across_jaw
+
+    # a 30 x 30 mm face 0.6 m below the camera: no long axis of its own
+    g = np.stack(np.meshgrid(np.linspace(-0.015, 0.015, 16), np.linspace(-0.015, 0.015, 16)), -1).reshape(-1, 2)
+    pts = np.column_stack([g, np.full(len(g), 0.6)])
+    cfg = EstimatorConfig()
+    assert across_jaw(pts, K, cfg) is None  # the orientations are searched
+    # its hole 4 cm along a 30-degree line: the jaws close across that line
+    a = np.radians(30.0)
+    toward = np.array([0.04 * np.cos(a), 0.04 * np.sin(a), 0.6])
+    jaw, ang = across_jaw(pts, K, cfg, toward)
+    assert abs(jaw @ np.array([np.cos(a), np.sin(a), 0.0])) < 1e-6
+    assert abs(abs(np.cos(ang - (a + np.pi / 2)))) > 0.999  # the image angle agrees
+    off = load_config(graspability={"toward_action": False})
+    assert across_jaw(pts, K, off, toward) is None
 
 
 def test_grasp_off_the_middle_reports_how_far_the_pads_move_the_part():

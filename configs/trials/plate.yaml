@@ -17,3 +17,6 @@ camera:
   height: 480
   fx_px: 580.0
   height_m: 0.75
+trial:
+  gripper:
+    friction_anchor: true  # a plate touched by each pad at one point pivots out without it
