@@ -35,7 +35,7 @@ from funcbin.assembly.motion import (
     weighed,
     wrist_f,
 )
-from funcbin.assembly.trial import TrialResult, assembly_hole, grip_motion, judge, off_axis
+from funcbin.assembly.trial import TrialResult, assembly_target, grip_motion, judge, off_axis
 from funcbin.assembly.trial_world import TrialWorld
 
 
@@ -167,9 +167,10 @@ class Play:
         turn = float(G.get("turn_rad") or 0.0)
         axis = unit(G.get("approach_world", self.approach_dir))  # the estimate's own sign: turn_rad is about it
         A_held = self.A_world + float(G.get("shift_m") or 0.0) * self.R[:, 0]
-        A_held = self.g_pos + Rotation.from_rotvec(axis * turn).apply(A_held - self.g_pos)
+        self.turn_vec = axis * turn
+        A_held = self.g_pos + Rotation.from_rotvec(self.turn_vec).apply(A_held - self.g_pos)
         self.A_grip = transform_points(np.linalg.inv(self.T_g0), A_held)
-        self.hole_name, self.hole = assembly_hole(t.scene.part)
+        self.hole_name, self.hole = assembly_target(t.scene.part)
         res.a_est_mm = 1000.0 * off_axis(self.A_world, T_g_open @ self.before[pid], self.hole)
         self.record("close")
         self.z0 = {k: t.part_pose(k)[2, 3] for k in t.bodies if k != pid}
@@ -292,6 +293,9 @@ class Play:
         tilt = math.radians(float(G.get("reorient_deg") or 0.0))
         if tilt and not self.flipped:
             self.down_tcp = R.T @ Rotation.from_rotvec(-tilt * R[:, 0]).apply(self.approach_dir)
+        axis = self.estimate["A"].get("axis_world")
+        if axis is not None:  # a peg: the axis out of its tip (as the pads left it) turns straight down
+            self.down_tcp = self.T_g0[:3, :3].T @ Rotation.from_rotvec(self.turn_vec).apply(unit(axis))
         if self.look_fn is None:
             return None
         T_look = self.g.pose()

@@ -19,7 +19,7 @@ from funcbin.assembly.geometry import (
     unit,
 )
 from funcbin.assembly.gripper import Gripper
-from funcbin.assembly.trial import TrialConfig, TrialScene, part_holes, shaft_position
+from funcbin.assembly.trial import TrialConfig, TrialScene, assembly_peg, part_holes, shaft_position
 
 log = logging.getLogger(__name__)
 
@@ -40,9 +40,14 @@ class TrialWorld:
         self.floor = world.add_floor(cid, cfg.part_friction)
         self.walls = world.add_bin(cid, scene.bin, cfg.part_friction) if scene.bin else []
         part = scene.part
-        self.shaft_d = float(part.meta["shaft_diameter_m"])
         self.shaft_xy = shaft_position(cfg, scene.bin)
-        self.shaft = world.add_shaft(cid, self.shaft_xy, self.shaft_d, cfg.shaft_height_m)
+        if assembly_peg(part) is None:  # a hole onto the shaft
+            self.shaft_d = float(part.meta["shaft_diameter_m"])
+            self.shaft = world.add_shaft(cid, self.shaft_xy, self.shaft_d, cfg.shaft_height_m)
+        else:  # a peg into a socket; the gripper must clear the block's top (shaft_d: its width)
+            self.shaft_d = 0.04
+            self.shaft = world.add_socket(cid, self.shaft_xy, float(part.meta["socket_diameter_m"]),
+                                          cfg.shaft_height_m, self.shaft_d)
         from funcbin.datagen.physics import mass_properties
 
         mass = mass_properties(part, cfg.part_density_kg_m3)["mass_kg"]

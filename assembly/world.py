@@ -75,6 +75,25 @@ def add_shaft(cid: int, xy, diameter_m: float, height_m: float) -> int:
     return body
 
 
+def add_socket(cid: int, xy, bore_m: float, height_m: float, outer_m: float = 0.06) -> int:
+    """A fixed block standing on the floor at ``xy``, top at z = height_m, with a square bore
+    ``bore_m`` wide through it (four boxes round the bore: a round peg narrower than the
+    bore goes in), ``outer_m`` wide outside."""
+    import pybullet as pb
+
+    h, b, o = height_m / 2.0, bore_m / 2.0, outer_m / 2.0
+    w = (o - b) / 2.0  # half the wall's thickness
+    halves = [[w, o, h], [w, o, h], [b, w, h], [b, w, h]]
+    centres = [[b + w, 0, 0], [-b - w, 0, 0], [0, b + w, 0], [0, -b - w, 0]]
+    col = pb.createCollisionShapeArray([pb.GEOM_BOX] * 4, halfExtents=halves, collisionFramePositions=centres,
+                                       physicsClientId=cid)
+    vis = pb.createVisualShapeArray([pb.GEOM_BOX] * 4, halfExtents=halves, visualFramePositions=centres,
+                                    rgbaColors=[[0.8, 0.55, 0.1, 1]] * 4, physicsClientId=cid)
+    body = pb.createMultiBody(0, col, vis, basePosition=[float(xy[0]), float(xy[1]), h], physicsClientId=cid)
+    pb.changeDynamics(body, -1, lateralFriction=0.3, physicsClientId=cid)
+    return body
+
+
 def add_part(cid: int, obj_path: str, mass_kg: float, T_world_part, friction: float,
              shape_id: int | None = None) -> int:
     """A rigid part from a multi-hull OBJ (``datagen.decompose.collision_obj``), through

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from funcbin.estimator import geometry
 from funcbin.estimator.config import EstimatorConfig
 from funcbin.estimator.regions import (
     Region,
@@ -82,6 +83,30 @@ def regions_of(depth, K, masks, cfg: EstimatorConfig):
             if r is not None:
                 action.append(r)
     return grasping, action, (pending, masks, rings, hole_masks)
+
+
+def peg_tip(x: Region, y: Region, min_elongation: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """A on a peg-like action region (a bolt's shank, lying) paired with grasping region
+    ``y``: ``(the tip on the peg's axis (3,), the unit axis out of the tip (3,))``, camera
+    frame. The tip is the end of the region's long axis away from ``y``; the visible crest
+    of a round peg of width w lies about (pi / 4) w / 2 above its axis on average, so the
+    point goes that far down the view normal. None for a hole (a ring's) or a region with
+    no long axis (a shank seen end on keeps its centroid)."""
+    if x.extra or len(x.points) < 10:
+        return None
+    n = np.asarray(x.normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    axis, elong = geometry.long_axis(x.points, n)
+    if elong < min_elongation:
+        return None
+    c = x.points.mean(axis=0)
+    if (c - y.points.mean(axis=0)) @ axis < 0:
+        axis = -axis
+    s = (x.points - c) @ axis
+    t = (x.points - c) @ np.cross(n, axis)
+    r = 0.5 * float(np.percentile(t, 98) - np.percentile(t, 2))
+    towards_cam = n if n @ c < 0 else -n
+    return c + float(np.percentile(s, 99.5)) * axis - (np.pi / 4) * r * towards_cam, axis
 
 
 def visible_actions(action: list, cfg: EstimatorConfig) -> list:

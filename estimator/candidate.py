@@ -60,21 +60,28 @@ class Grasp:
 
 @dataclass
 class Action:
-    """A (metres): the action point in the camera frame, and the world frame with T_world_cam."""
+    """A (metres): the action point in the camera frame, and the world frame with T_world_cam;
+    for a peg (a bolt's shank) ``axis_*``, the unit direction out of its tip, else None."""
 
     position_cam: np.ndarray
     position_world: np.ndarray | None = None
+    axis_cam: np.ndarray | None = None
+    axis_world: np.ndarray | None = None
 
     @classmethod
-    def at(cls, point, T_world_cam=None) -> Action:
+    def at(cls, point, T_world_cam=None, axis=None) -> Action:
         p = np.asarray(point, dtype=np.float64)
+        a = None if axis is None else np.asarray(axis, dtype=np.float64)
         if T_world_cam is None:
-            return cls(p)
+            return cls(p, axis_cam=a)
         T = np.asarray(T_world_cam, dtype=np.float64)
-        return cls(p, T[:3, :3] @ p + T[:3, 3])
+        return cls(p, T[:3, :3] @ p + T[:3, 3], a, None if a is None else T[:3, :3] @ a)
 
     def to_json(self) -> dict:
-        return {"position_cam": _vec(self.position_cam), "position_world": _vec(self.position_world)}
+        out = {"position_cam": _vec(self.position_cam), "position_world": _vec(self.position_world)}
+        if self.axis_cam is not None:
+            out.update(axis_cam=_vec(self.axis_cam), axis_world=_vec(self.axis_world))
+        return out
 
 
 @dataclass

@@ -23,6 +23,7 @@ from funcbin.estimator.action import (
     from_hole_masks,
     function_regions,
     object_hole,
+    peg_tip,
     regions_of,
     visible_actions,
 )
@@ -34,6 +35,9 @@ from funcbin.estimator.grasp import (
     box_distances,
     clear_grasp,
     covered_fraction,
+    face_axis,
+    jaw_across,
+    part_axis,
 )
 from funcbin.estimator.regions import Region, bbox_of, crop_cloud
 
@@ -129,19 +133,21 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
         )
     use_obj = bool(objects) and w.w3 != 0
     obj_g = [_object_of(g, objects, cfg.same_object_fraction) for g in grasping] if use_obj else None
-    hints: dict[int, tuple | None] = {}
+    faces: dict[int, tuple | None] = {}
     peaks: dict = {}
     cands = []
     batch = list(enumerate(action))
     while batch:
         for j, x, i, score in _pairs(batch, grasping, objects if use_obj else None, obj_g, K, cfg):
             g = grasping[i]
-            if i not in hints:
-                hints[i] = across_jaw(g.points, K, cfg)
-            # a region with no long axis of its own closes across the line to this A
-            key = i if hints[i] is not None else (i, j)
+            if i not in faces:
+                faces[i] = face_axis(g.points, cfg)
+            # the jaws close across the part: the region's long axis, or the line to this A
+            # where the region has none or it runs across that line (part_axis)
+            axis, to_a = part_axis(faces[i], cfg, x.action_point)
+            key = (i, j) if to_a else i
             if key not in peaks:
-                hint = hints[i] if hints[i] is not None else across_jaw(g.points, K, cfg, x.action_point)
+                hint = jaw_across(faces[i], axis, K)
                 peaks[key] = clear_grasp(depth, K, g.mask, cfg, g.bbox, hint, T_world_cam, keep)
             peak, G = peaks[key]
             if peak is None:
@@ -211,7 +217,9 @@ def _candidate(x, y, obj, objects, peak, G, score, depth, K, cfg, T_world_cam) -
     # the part's mask: its object mask where object recognition gives it, else the
     # grasping region and the action region's ring
     whole = objects[obj]["mask"] if obj is not None else y.mask | x.support
-    return Candidate(G=G, A=Action.at(x.action_point, T_world_cam), pair_score=score,
+    peg = peg_tip(x, y, cfg.graspability.min_elongation)
+    A = Action.at(x.action_point, T_world_cam) if peg is None else Action.at(peg[0], T_world_cam, axis=peg[1])
+    return Candidate(G=G, A=A, pair_score=score,
                      grasp_confidence=float(peak.confidence), grasping_index=y.index, action_index=x.index,
                      part_id=part, covered=covered_fraction(whole, depth, K, cfg),
                      open_ring=bool(x.extra.get("open_ring")))

@@ -21,35 +21,48 @@ def box_distances(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return np.linalg.norm(gap, axis=1)
 
 
-def across_jaw(points: np.ndarray, K: np.ndarray, cfg: EstimatorConfig, toward=None):
-    """Jaw direction across the grasp region's long axis: ``(jaw (3,) camera frame,
-    jaw angle in the image (rad, [0, pi)))``, or None when the region has no long axis.
-
-    A parallel gripper closing on a bar obliquely squares it between its pads: the part
-    turns in the grip and whatever the robot measured on it (A) moves. So the jaws
-    close across the region's principal axis: PCA of its top-face points (RANSAC plane,
-    side walls out) in that plane; the jaw axis is normal x long axis. ``toward`` (3,):
-    the action point the region pairs with; a region with no long axis of its own (a
-    lug's face, about as long as wide) takes the line from its centre to it as the long
-    axis (``graspability.toward_action``), the way the part runs from its grip to its hole.
-    """
-    gcfg = cfg.graspability
-    if not gcfg.across_long_axis or len(points) < 10:
+def face_axis(points: np.ndarray, cfg: EstimatorConfig):
+    """``(centre (3,), normal (3,), long axis (3,), elongation)`` of a grasp region's top
+    face (RANSAC plane, side walls out; PCA in that plane), or None (too few points, or
+    ``graspability.across_long_axis`` off)."""
+    if not cfg.graspability.across_long_axis or len(points) < 10:
         return None
     _, n, keep = geometry.fit_plane_ransac(points, cfg.approach_inlier_m)
     top = points[keep]
     if len(top) < 10:
         return None
     axis, elong = geometry.long_axis(top, n)
-    c = top.mean(axis=0)
-    if elong < gcfg.min_elongation:
-        if toward is None or not gcfg.toward_action:
-            return None
-        axis = np.asarray(toward, dtype=np.float64) - c
-        axis -= (axis @ n) * n
-        if np.linalg.norm(axis) < 1e-3:
-            return None
-        axis /= np.linalg.norm(axis)
+    return top.mean(axis=0), n, axis, elong
+
+
+def part_axis(face, cfg: EstimatorConfig, toward=None) -> tuple[np.ndarray | None, bool]:
+    """``(the direction the part runs in on the face (3,) or None, whether it is the line
+    to ``toward``)``: the face's own long axis; with ``toward`` (the action point the
+    region pairs with) and ``graspability.toward_action``, the line from the face's centre
+    to it where the face has no long axis (a lug's face, about as long as wide) or its long
+    axis runs more across that line than along it (a bolt's head, wide across the bolt)."""
+    if face is None:
+        return None, False
+    c, n, axis, elong = face
+    own = elong >= cfg.graspability.min_elongation
+    if toward is None or not cfg.graspability.toward_action:
+        return (axis if own else None), False
+    line = np.asarray(toward, dtype=np.float64) - c
+    line -= (line @ n) * n
+    if np.linalg.norm(line) < 1e-3:
+        return (axis if own else None), False
+    line /= np.linalg.norm(line)
+    if own and abs(float(axis @ line)) >= np.cos(np.pi / 4):
+        return axis, False
+    return line, True
+
+
+def jaw_across(face, axis, K: np.ndarray):
+    """``(jaw (3,) camera frame, jaw angle in the image (rad, [0, pi)))`` across ``axis`` on
+    ``face`` (:func:`face_axis`), or None without an axis."""
+    if axis is None:
+        return None
+    c, n = face[0], face[1]
     jaw = np.cross(n, axis)
     jaw /= np.linalg.norm(jaw)
     from funcbin.depth import project
@@ -57,6 +70,19 @@ def across_jaw(points: np.ndarray, K: np.ndarray, cfg: EstimatorConfig, toward=N
     uv = project(np.vstack([c, c + 0.01 * jaw]), K)
     d = uv[1] - uv[0]
     return jaw, float(np.arctan2(d[1], d[0]) % np.pi)
+
+
+def across_jaw(points: np.ndarray, K: np.ndarray, cfg: EstimatorConfig, toward=None):
+    """Jaw direction across the grasp region's long axis: ``(jaw (3,) camera frame,
+    jaw angle in the image (rad, [0, pi)))``, or None when the region has no long axis.
+
+    A parallel gripper closing on a bar obliquely squares it between its pads: the part
+    turns in the grip and whatever the robot measured on it (A) moves. So the jaws
+    close across the region's principal axis (:func:`face_axis`); the jaw axis is normal
+    x long axis. ``toward``: the action point the region pairs with (:func:`part_axis`).
+    """
+    face = face_axis(points, cfg)
+    return jaw_across(face, part_axis(face, cfg, toward)[0], K)
 
 
 def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_hint=None):

@@ -61,6 +61,7 @@ class BoltSpec:
     shank_length_m: float = 0.040
     pitch_m: float = 0.00175 * 2  # ridges twice the M12 pitch: fewer faces, same look in depth
     sections: int = 24
+    socket_diameter_m: float = 0.015  # the trials' socket: a 15 mm bore for the 12 mm shank
 
 
 BOLT = BoltSpec()
@@ -294,7 +295,9 @@ def make_bolt(spec: BoltSpec = BOLT) -> Part:
         Region(1, "shank", "action", None, None, None),
     ]
     meta = {
+        "assembly_region": "shank",  # the shank's tip goes into a socket (assembly.trial.assembly_peg)
         "axis": [1.0, 0.0, 0.0],
+        "socket_diameter_m": spec.socket_diameter_m,
         "major_diameter_m": spec.major_diameter_m,
         "shank_length_m": spec.shank_length_m,
         "head_diameter_m": spec.head_diameter_m,

@@ -341,3 +341,30 @@ def test_a_plate_held_by_its_edges_goes_onto_its_peg(tmp_path):
     assert res.success, res
     assert res.hole_offset_m <= part.meta["clearance_m"]
     assert max(deg for _, deg in res.grip.values()) < 5.0  # it did not turn in the grip
+
+
+def test_a_steel_bolt_held_by_its_head_goes_tip_first_into_its_socket(tmp_path):
+    # the shank's tip and axis (A with axis_world) turned straight down over the socket
+    from funcbin.assembly.config import load_trials_config
+    from funcbin.assembly.trial import assembly_peg
+    from funcbin.datagen.decompose import collision_obj
+    from funcbin.labels import load_part
+
+    part = load_part("labels/parts/bolt.ply")
+    name, peg = assembly_peg(part)
+    assert name == "shank" and peg.diameter_m == pytest.approx(0.012)
+    assert peg.axis @ np.array([1.0, 0.0, 0.0]) == pytest.approx(1.0)  # away from the head
+    lo, hi = np.asarray(part.mesh.bounds)
+    assert peg.centre[0] == pytest.approx(hi[0], abs=1e-6)
+    T = np.eye(4)
+    T[2, 3] = -lo[2] + 2e-4
+    scene = TrialScene(part, str(collision_obj(part, tmp_path)), [(1, T)], BIN)
+    cfg = load_trials_config("configs/trials/bolt.yaml").trial
+    head = np.asarray(part.mesh.vertices)[np.asarray(part.vertex_region) == part.region("head").id]
+    g = [0.5 * (head[:, 0].min() + head[:, 0].max()), 0.0]
+    est = _estimate(g, hi[2] - lo[2], [0.0, 1.0, 0.0], T[:3, :3] @ peg.centre + T[:3, 3], opening=None)
+    est["G"]["insertion_m"] = 0.014  # past the head's middle
+    est["A"]["axis_world"] = (T[:3, :3] @ peg.axis).tolist()
+    res = run_trial(scene, est, cfg)
+    assert res.success, res
+    assert res.hole_depth_m >= cfg.insert_depth_m  # the tip this far into the socket

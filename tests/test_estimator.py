@@ -348,5 +348,9 @@ def test_bolt_without_action_assist_takes_its_action_mask_directly():
         for n, m in (("grasping", head), ("action", shank))
     ]
     c = estimate(depth, K, masks, EstimatorConfig())["candidates"][0]
-    assert np.allclose(c["A"]["position_cam"], [0.03, 0.0, 0.786], atol=1e-3)  # the shank's centroid
+    # A: the shank's tip (its end away from the head), on its axis: below the visible top by
+    # up to the shank's half width; the axis out of the tip
+    a = np.asarray(c["A"]["position_cam"])
+    assert abs(a[0] - 0.05) < 1.5e-3 and abs(a[1]) < 1e-3 and 0.786 < a[2] < 0.786 + 0.006
+    assert np.asarray(c["A"]["axis_cam"]) @ np.array([1.0, 0.0, 0.0]) > 0.99
     assert head[_pixel(c["G"]["position_cam"])]

@@ -287,3 +287,27 @@ def test_graspability_refuses_wrong_shapes_and_units():
     for d, m, msg in cases:
         with pytest.raises(UserError, match=re.escape(msg)):
             graspability_peaks(d, K, m, cfg.gripper, cfg.graspability)
+
+
+def test_a_shank_gives_its_tip_on_its_axis_and_the_axis_away_from_the_head():
+    from funcbin.estimator.action import peg_tip
+    from funcbin.estimator.regions import Region
+
+    # a 12 mm shank lying along the camera's x at 0.6 m, seen from above: its visible crest
+    r = 0.006
+    x, t = np.meshgrid(np.linspace(0.0, 0.04, 81), np.linspace(-r, r, 25))
+    crest = np.column_stack([x.ravel(), t.ravel(), 0.6 - np.sqrt(np.maximum(r * r - t.ravel() ** 2, 0.0))])
+
+    def region(pts, fn):
+        m = np.zeros((2, 2), bool)
+        return Region(0, fn, None, m, (0, 1, 0, 1), pts, pts[:0], np.array([0.0, 0.0, -1.0]), m, (0, 1, 0, 1))
+
+    head = region(crest[:20] - np.array([0.02, 0.0, 0.0]), "grasping")
+    tip, axis = peg_tip(region(crest, "action"), head, 2.0)
+    assert axis @ np.array([1.0, 0.0, 0.0]) > 0.999  # out of the tip, away from the head
+    # on the axis (6 mm behind the crest) within 1.5 mm, at the shank's end within 0.5 mm
+    assert abs(tip[0] - 0.04) < 5e-4
+    assert np.hypot(tip[1], tip[2] - 0.6) < 1.5e-3
+    ring = region(crest, "action")
+    ring.extra["ring"] = True
+    assert peg_tip(ring, head, 2.0) is None  # a hole keeps its own A

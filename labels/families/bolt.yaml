@@ -8,3 +8,5 @@ counts:
   action: [1, null]
 adjacent: [[grasping, action]]
 directions_agree: [[grasping, action, 15.0]]
+# part meta a bolt must carry (assembly trials: its shank goes into a socket this wide)
+required_meta: [socket_diameter_m]
