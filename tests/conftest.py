@@ -87,3 +87,78 @@ def rod(tmp_path_factory):
     return part, scene, T, top
 
 
+
+
+# --- the infer tests' tiny model (test_infer*.py): one dataset, checkpoint and bundle a session
+@pytest.fixture(scope="session")
+def dataset(tmp_path_factory):
+    import json
+
+    import cv2
+    from infer_data import FAMILY, P_MAX, P_MIN, _coco, _scene
+
+    from funcbin.depth import m_to_mm
+    from funcbin.labels import taxonomy
+
+    """A dataset laid out as CONTRACTS.md says: scenes 1-6 train, 7-8 test (image ids 21, 22)."""
+    root = tmp_path_factory.mktemp("ds")
+    (root / "annotations").mkdir()
+    for s in range(1, 9):
+        (root / "scenes" / f"{s:06d}").mkdir(parents=True)
+        cv2.imwrite(str(root / "scenes" / f"{s:06d}" / "f00.depth.png"), m_to_mm(_scene(s)[0]))
+    splits = {"train": ([1, 2, 3, 4, 5, 6], [1, 2, 3, 4, 5, 6]), "test": ([21, 22], [7, 8])}
+    for split, (ids, scenes) in splits.items():
+        (root / "annotations" / f"functions_{split}.json").write_text(json.dumps(_coco(ids, scenes, split)))
+    (root / "dataset.json").write_text(json.dumps({"format": "funcbin-dataset/1", "categories": taxonomy.categories(FAMILY),
+                                                   "encoding": {"p_min_m": P_MIN, "p_max_m": P_MAX}}))
+    return root
+
+
+@pytest.fixture(scope="session")
+def checkpoint(tmp_path_factory):
+    """A resnet18_fpn_tiny trained for a few steps, saved in the CONTRACTS.md checkpoint format."""
+    import cv2
+    import numpy as np
+    import torch
+    from infer_data import CFG, FAMILY, P_MAX, P_MIN, _input, _scene
+
+    from funcbin.labels import taxonomy
+    from funcbin.train.model import ModelConfig, build_model
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(**CFG)
+    model = build_model(cfg, taxonomy.num_classes(FAMILY))
+    # a few small steps: enough to be a trained checkpoint, few enough that the heads
+    # still keep detections above torchvision's 0.05 score floor
+    opt = torch.optim.SGD([p for p in model.parameters() if p.requires_grad], lr=0.002, momentum=0.9)
+    model.train()
+    for step in range(3):
+        images, targets = [], []
+        for s in (step + 1,):
+            d, masks = _scene(s)
+            images.append(_input(d))
+            ms = np.stack([m for _, m in masks])
+            boxes = [[x, y, x + w, y + h] for x, y, w, h in (cv2.boundingRect(m) for m in ms)]
+            targets.append({"boxes": torch.tensor(boxes, dtype=torch.float32),
+                            "labels": torch.tensor([c for c, _ in masks]), "masks": torch.from_numpy(ms)})
+        loss = sum(model(images, targets).values())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    path = tmp_path_factory.mktemp("ckpt") / "last.pt"
+    torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": {}, "epoch": 1,
+                "step": 3, "model_config": cfg.to_dict(), "train_config": {"lr": 0.01, "epochs": 1},
+                "categories": taxonomy.categories(FAMILY), "family": FAMILY,
+                "input": {"encoding": "depth_u8", "p_min_m": P_MIN, "p_max_m": P_MAX, "channels": "depth3"},
+                "metrics": {"segm_AP": 0.01, "loss": float(loss.detach())}}, path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def bundle(checkpoint, dataset):
+    from funcbin.cli import main as cli
+
+    out = checkpoint.parent / "export" / "model.pt"
+    assert cli(["export", "--checkpoint", str(checkpoint), "--out", str(out), "--dataset", str(dataset),
+                "--samples", "1"]) == 0
+    return out
