@@ -87,11 +87,10 @@ def rod(tmp_path_factory):
     return part, scene, T, top
 
 
-
-
 # --- the infer tests' tiny model (test_infer*.py): one dataset, checkpoint and bundle a session
 @pytest.fixture(scope="session")
 def dataset(tmp_path_factory):
+    """A dataset laid out as CONTRACTS.md says: scenes 1-6 train, 7-8 test (image ids 21, 22)."""
     import json
 
     import cv2
@@ -100,7 +99,6 @@ def dataset(tmp_path_factory):
     from funcbin.depth import m_to_mm
     from funcbin.labels import taxonomy
 
-    """A dataset laid out as CONTRACTS.md says: scenes 1-6 train, 7-8 test (image ids 21, 22)."""
     root = tmp_path_factory.mktemp("ds")
     (root / "annotations").mkdir()
     for s in range(1, 9):
