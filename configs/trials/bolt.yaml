@@ -22,3 +22,8 @@ trial:
   part_density_kg_m3: 7800.0
   gripper:
     friction_anchor: true  # as the plate's: static friction where the pads grip
+estimator_overrides:
+  # the pads pre-open to 4 cm for a 19 mm head: at the full 8.5 cm the fingers find a
+  # neighbour under them almost everywhere on a pile (no graspable position on any head)
+  gripper:
+    opening_m: 0.04
