@@ -102,25 +102,32 @@ def _paper(m: str, key: str) -> str:
     return "–" if v is None else f"{v:g} %"
 
 
+def of_paper(rods: list[str]) -> bool:
+    """Whether ``rods`` are the paper's parts (its connecting rods), so its figures stand beside."""
+    return any(rod in PAPER["fc_or"] for rod in rods)
+
+
 def table1(rows: list[dict], rods: list[str], methods: list[str]) -> str:
     """Rods as rows; for baseline and ours: the first-attempt rate with its interval, the
-    rate with the robot's retries, and the paper's figure (the paper's Table 1)."""
+    rate with the robot's retries, and the paper's figure (the paper's Table 1; for parts
+    the paper did not try, no paper column)."""
     cols = [m for m in ("baseline", "fc_or", "gt") if m in methods]
     if not cols:
         return ""
     r1, ra = rates(rows, rods, cols, first=True), rates(rows, rods, cols)
-    head = [f"{METHOD_TITLES[m]}: 1st attempt | with retries | paper" if m in PAPER
+    paper = {m for m in cols if m in PAPER and of_paper(rods)}
+    head = [f"{METHOD_TITLES[m]}: 1st attempt | with retries | paper" if m in paper
             else f"{METHOD_TITLES[m]}: 1st attempt | with retries" for m in cols]
     lines = ["| | " + " | ".join(head) + " |",
-             "|---|" + "".join("---|---|---|" if m in PAPER else "---|---|" for m in cols)]
+             "|---|" + "".join("---|---|---|" if m in paper else "---|---|" for m in cols)]
 
     def cells(m, rod):
         c = [_pct(*r1[m][rod]), _pct(*ra[m][rod])]
-        return c + [_paper(m, rod)] if m in PAPER else c
+        return c + [_paper(m, rod)] if m in paper else c
 
     for rod in rods:
         lines.append(f"| {_label(rod)} | " + " | ".join(" | ".join(cells(m, rod)) for m in cols) + " |")
-    means = [" | ".join([_mean(r1[m]), _mean(ra[m])] + ([_paper(m, "mean")] if m in PAPER else []))
+    means = [" | ".join([_mean(r1[m]), _mean(ra[m])] + ([_paper(m, "mean")] if m in paper else []))
              for m in cols]
     lines.append("| Mean | " + " | ".join(means) + " |")
     return "\n".join(lines)
@@ -139,8 +146,9 @@ def table2(rows: list[dict], rods: list[str], methods: list[str]) -> str:
         fc, orr = flags[m]
         lines.append(f"| {fc} | {orr} | ours, 1st attempt | " + " | ".join(_pct(*r[m][rod]) for rod in rods)
                      + f" | {_mean(r[m])} |")
-        lines.append("| | | paper | " + " | ".join(_paper(m, rod) for rod in rods)
-                     + f" | {_paper(m, 'mean')} |")
+        if of_paper(rods):
+            lines.append("| | | paper | " + " | ".join(_paper(m, rod) for rod in rods)
+                         + f" | {_paper(m, 'mean')} |")
     return "\n".join(lines)
 
 
@@ -191,7 +199,8 @@ def markdown(rows: list[dict], rods: list[str], methods: list[str], header: str)
     note = ("Rates at the first attempt are the paper's count (one estimate, one grasp); "
             "[a–b] is the 95 % Wilson interval, n the trials.")
     if t1:
-        parts += ["## Table 1: success rate of assembly (connecting rods)", "", note, "", t1, ""]
+        what = "connecting rods" if of_paper(rods) else ", ".join(_label(r) for r in rods)
+        parts += [f"## Table 1: success rate of assembly ({what})", "", note, "", t1, ""]
     if t2:
         parts += ["## Table 2: ablation of eq. 2 (first attempt)", "", t2, ""]
     parts += ["## Failure reasons", "", failures(rows, methods), ""]

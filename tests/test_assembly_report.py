@@ -51,6 +51,15 @@ def test_first_attempt_and_with_retries_counts_match_hand_counts(rows):
     assert "25.0 % [5–70] (1/4)" in t1 and "50.0 % [15–85] (2/4)" in t1 and "81.5 %" in t1
 
 
+def test_a_part_the_paper_did_not_try_gets_no_paper_figures(rows):
+    plate = [dict(r, rod="plate_A") for r in rows if r["rod"] == "rod_A"]
+    text = report.markdown(plate, ["plate_A"], ["fc_or", "baseline", "fc"], "# plate")
+    assert "(plate A)" in text and "connecting rods" not in text
+    assert "paper" not in report.table1(plate, ["plate_A"], ["fc_or", "baseline"])
+    assert "| paper |" not in report.table2(plate, ["plate_A"], ["fc_or", "fc"])
+    assert "| paper |" in report.table2(rows, ["rod_A", "rod_B"], ["fc_or", "fc"])
+
+
 def test_failures_are_put_to_their_stage(rows):
     got = [(r["reason"], report.stage(r)) for r in rows if not int(r["success"])]
     assert got == [("tangled_lift", "robot"), ("no_estimate", "perception"), ("missed_shaft", "estimation"),
