@@ -35,7 +35,7 @@ from funcbin.assembly.motion import (
     weighed,
     wrist_f,
 )
-from funcbin.assembly.trial import TrialResult, assembly_target, grip_motion, judge, off_axis
+from funcbin.assembly.trial import TrialResult, grip_motion, judge, off_axis
 from funcbin.assembly.trial_world import TrialWorld
 
 
@@ -170,7 +170,7 @@ class Play:
         self.turn_vec = axis * turn
         A_held = self.g_pos + Rotation.from_rotvec(self.turn_vec).apply(A_held - self.g_pos)
         self.A_grip = transform_points(np.linalg.inv(self.T_g0), A_held)
-        self.hole_name, self.hole = assembly_target(t.scene.part)
+        self.hole_name, self.hole = t.target
         res.a_est_mm = 1000.0 * off_axis(self.A_world, T_g_open @ self.before[pid], self.hole)
         self.record("close")
         self.z0 = {k: t.part_pose(k)[2, 3] for k in t.bodies if k != pid}

@@ -19,7 +19,14 @@ from funcbin.assembly.geometry import (
     unit,
 )
 from funcbin.assembly.gripper import Gripper
-from funcbin.assembly.trial import TrialConfig, TrialScene, assembly_peg, part_holes, shaft_position
+from funcbin.assembly.trial import (
+    Peg,
+    TrialConfig,
+    TrialScene,
+    assembly_target,
+    part_holes,
+    shaft_position,
+)
 
 log = logging.getLogger(__name__)
 
@@ -41,13 +48,15 @@ class TrialWorld:
         self.walls = world.add_bin(cid, scene.bin, cfg.part_friction) if scene.bin else []
         part = scene.part
         self.shaft_xy = shaft_position(cfg, scene.bin)
-        if assembly_peg(part) is None:  # a hole onto the shaft
+        # what goes onto the fixture: (region name, Hole) onto the shaft, or (name, Peg) into a socket
+        self.target = assembly_target(part)
+        if not isinstance(self.target[1], Peg):
             self.shaft_d = float(part.meta["shaft_diameter_m"])
             self.shaft = world.add_shaft(cid, self.shaft_xy, self.shaft_d, cfg.shaft_height_m)
-        else:  # a peg into a socket; the gripper must clear the block's top (shaft_d: its width)
-            self.shaft_d = 0.04
+        else:  # the gripper must clear the socket block's top (shaft_d: its width)
+            self.shaft_d = world.SOCKET_OUTER_M
             self.shaft = world.add_socket(cid, self.shaft_xy, float(part.meta["socket_diameter_m"]),
-                                          cfg.shaft_height_m, self.shaft_d)
+                                          cfg.shaft_height_m)
         from funcbin.datagen.physics import mass_properties
 
         mass = mass_properties(part, cfg.part_density_kg_m3)["mass_kg"]

@@ -75,7 +75,10 @@ def add_shaft(cid: int, xy, diameter_m: float, height_m: float) -> int:
     return body
 
 
-def add_socket(cid: int, xy, bore_m: float, height_m: float, outer_m: float = 0.06) -> int:
+SOCKET_OUTER_M = 0.04  # the socket block's width (a bolt's trials: 12.5 mm walls round a 15 mm bore)
+
+
+def add_socket(cid: int, xy, bore_m: float, height_m: float, outer_m: float = SOCKET_OUTER_M) -> int:
     """A fixed block standing on the floor at ``xy``, top at z = height_m, with a square bore
     ``bore_m`` wide through it (four boxes round the bore: a round peg narrower than the
     bore goes in), ``outer_m`` wide outside."""

@@ -125,7 +125,7 @@ def region_hulls(part, sectors: int = 16, open_holes: bool = True) -> list:
     faces = np.asarray(part.mesh.faces)
     face_region = np.asarray(part.vertex_region)[faces[:, 0]]
     hulls = []
-    rings = [r.hole for r in part.regions if r.hole is not None]
+    rings = [r.hole for r in part.regions if r.hole is not None and r.function == "action"]
     for region in part.regions:
         sel = faces[face_region == region.id]
         if len(sel) == 0:

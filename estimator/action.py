@@ -92,7 +92,7 @@ def peg_tip(x: Region, y: Region, min_elongation: float) -> tuple[np.ndarray, np
     of a round peg of width w lies about (pi / 4) w / 2 above its axis on average, so the
     point goes that far down the view normal. None for a hole (a ring's) or a region with
     no long axis (a shank seen end on keeps its centroid)."""
-    if x.extra or len(x.points) < 10:
+    if x.extra.get("ring") or len(x.points) < 10:
         return None
     n = np.asarray(x.normal, dtype=np.float64)
     n = n / np.linalg.norm(n)

@@ -74,9 +74,11 @@ class Graspability:
     obliquely, turning the part in the grip), the map computed at that angle only and
     the ``orientations`` searched only when it collides everywhere; regions whose
     in-plane variance ratio is below ``min_elongation`` have no long axis and get the
-    search, unless ``toward_action``: then the line from the region to the action point
-    it pairs with is the long axis (a lug's face and its hole); ``border``: what lies outside the image where the fingers would reach
-    (``blocked``: a wall, no grasp reaches out of the picture; ``free``: nothing).
+    search; ``toward_action``: the line from the region to the action point it pairs
+    with is the long axis where the region has none (a lug's face) or its own runs more
+    across that line than along it (a bolt's head; grasp.part_axis); ``border``: what
+    lies outside the image where the fingers would reach (``blocked``: a wall, no grasp
+    reaches out of the picture; ``free``: nothing).
     """
 
     orientations: int = 8
