@@ -13,6 +13,7 @@ from funcbin.config import from_dict, load_yaml
 
 METHODS = ("function", "baseline")
 ACTION_POINTS = ("circle_fit", "centroid")
+APPROACHES = ("face", "view")
 
 
 @dataclass
@@ -139,6 +140,10 @@ class EstimatorConfig:
     plane_inlier_m: float = 0.003  # ring top-surface inliers for the circle fit
     # top-face inliers of the RANSAC plane giving G's approach (and the long axis)
     approach_inlier_m: float = 0.002
+    # G's approach: ``face`` along the grasped face's normal (a bar lying tilted is
+    # gripped square to its sides); ``view`` along the camera's ray through G (a round
+    # head has no face: its normal leans wherever the fitted patch lies)
+    approach: str = "face"
     same_object_fraction: float = 0.5  # object_recog: share of a region inside the object mask
     # a grasping region whose nearest point (3D) is farther than this from a hole's ring
     # (action_assist) is not that ring's part: a bar lying over a neighbour's ring touches it
@@ -162,6 +167,9 @@ class EstimatorConfig:
     # grasps whose pads must turn the bar more than this to square it (an oblique fallback
     # jaw: G.turn_rad) are chosen after the others: they close on its edges; 90 = off
     prefer_max_turn_deg: float = 25.0
+    # ... and more than this are no candidate at all: a round head (a bolt's) rolls between
+    # pads that close on it obliquely instead of squaring as a bar does; 90 = keep all
+    max_turn_deg: float = 90.0
     # 3D check of the open gripper's approach path (pads, palm underside, from the
     # pre-grasp pose pre_grasp_m back): candidates with points inside matter come last
     path_check: bool = True
@@ -195,6 +203,8 @@ class EstimatorConfig:
             raise ValueError("prefer_approach_tilt_deg: must be in (0, 90] (90 = off)")
         if not 0 < self.prefer_max_turn_deg <= 90:
             raise ValueError("prefer_max_turn_deg: must be in (0, 90] (90 = off)")
+        if not 0 < self.max_turn_deg <= 90:
+            raise ValueError("max_turn_deg: must be in (0, 90] (90 = keep all)")
         if any(not 0 <= abs(float(d)) <= 60 for d in self.reorient_deg):
             raise ValueError(f"reorient_deg: angles within [-60, 60] degrees, got {self.reorient_deg}")
         if self.path_retries < 0:
@@ -213,6 +223,8 @@ class EstimatorConfig:
                 raise ValueError(
                     "bin_inner_box_m: [[x0, y0, z0], [x1, y1, z1]] with x1 > x0, y1 > y0, z1 > z0"
                 )
+        if self.approach not in APPROACHES:
+            raise ValueError(f"approach: {self.approach!r}; choose one of {', '.join(APPROACHES)}")
         if self.approach_inlier_m <= 0:
             raise ValueError("approach_inlier_m: must be > 0")
         if self.min_region_px < 1:

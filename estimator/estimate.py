@@ -145,10 +145,12 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
             # the jaws close across the part: the region's long axis, or the line to this A
             # where the region has none or it runs across that line (part_axis)
             axis, to_a = part_axis(faces[i], cfg, x.action_point)
-            key = (i, j) if to_a else i
+            # a peg (a bolt's shank) is the same part as its head: the pads may sweep over it
+            own = x.mask if peg_tip(x, g, cfg.graspability.min_elongation) is not None else None
+            key = (i, j) if to_a or own is not None else i
             if key not in peaks:
                 hint = jaw_across(faces[i], axis, K)
-                peaks[key] = clear_grasp(depth, K, g.mask, cfg, g.bbox, hint, T_world_cam, keep)
+                peaks[key] = clear_grasp(depth, K, g.mask, cfg, g.bbox, hint, T_world_cam, keep, own)
             peak, G = peaks[key]
             if peak is None:
                 log.debug("action region %d: its grasping region %d has no graspable position", j, i)
@@ -351,6 +353,13 @@ def estimate(
             cands = _estimate_baseline(depth, K, cfg, T_world_cam, objects, keep)
     except NoEstimate as e:
         cands, reason = [], str(e)
+    if cands and cfg.max_turn_deg < 90:
+        turn_max = np.radians(cfg.max_turn_deg)
+        kept = [c for c in cands if abs(float(c.G.turn_rad)) <= turn_max]
+        if not kept:
+            reason = (f"every grasp closes obliquely: the pads would turn the part more than "
+                      f"max_turn_deg ({cfg.max_turn_deg:g}) to square it")
+        cands = kept
     cands = [c.to_json() for c in sorted(cands, key=lambda c: rank_key(c, cfg))]
     out = {"scene": scene, "frame": frame, "method": cfg.method, "masks": mask_source, "candidates": cands}
     if not cands:

@@ -92,6 +92,8 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
     computed for; None (or a fallback peak): the jaw is the peak's image angle.
     """
     pos, n, px = _top_face(peak, region_mask, depth, K, cfg)
+    if cfg.approach == "view":  # the camera's ray through G (the top face: square to it)
+        n = -pos / np.linalg.norm(pos)
     approach = -n  # from the gripper into the part
     jaw, img_jaw = _jaw_axes(peak, px, pos, n, K, jaw_hint)
     approach, insertion, hits, tilt = _clear_approach(peak, pos, approach, jaw, depth, K, cfg, T_world_cam)
@@ -296,18 +298,19 @@ def path_hits(points_cam, depth, K, cfg, T_world_cam=None) -> int:
     return int(hits.sum())
 
 
-def clear_grasp(depth, K, mask, cfg, bbox, hint, T_world_cam, keep=None):
+def clear_grasp(depth, K, mask, cfg, bbox, hint, T_world_cam, keep=None, own=None):
     """(peak, G) on ``mask``: Graspability's peak, and while the gripper's 3D path from it
     is blocked (``path_hits``) up to ``cfg.path_retries`` more peaks with a disc of
     ``finger_width_m`` around the blocked ones taken out of the region; the first clear
-    one, else the first. ``keep`` (H, W) bool: where a peak may lie (``avoid_mask``).
+    one, else the first. ``keep`` (H, W) bool: where a peak may lie (``avoid_mask``);
+    ``own``: the part's peg the pads may sweep (``graspability``'s ``own_mask``).
     (None, None) when nothing is graspable."""
     import cv2
 
     ang = hint[1] if hint is not None else None
     jaw = hint[0] if hint is not None else None
     peak = graspability(depth, K, mask if keep is None else mask & keep, cfg.gripper,
-                        cfg.graspability, bbox, ang)
+                        cfg.graspability, bbox, ang, own)
     if peak is None:
         return None, None
     G = _grasp_params(peak, mask, depth, K, cfg, T_world_cam, jaw)
@@ -324,7 +327,7 @@ def clear_grasp(depth, K, mask, cfg, bbox, hint, T_world_cam, keep=None):
         left = m8.astype(bool)
         if int(left.sum()) < cfg.min_region_px:
             break
-        peak = graspability(depth, K, left, cfg.gripper, cfg.graspability, bbox, ang)
+        peak = graspability(depth, K, left, cfg.gripper, cfg.graspability, bbox, ang, own)
         if peak is None:
             break
         G = _grasp_params(peak, mask, depth, K, cfg, T_world_cam, jaw)

@@ -124,6 +124,7 @@ def graspability(
     cfg: GraspabilityConfig,
     bbox: tuple[int, int, int, int] | None = None,
     jaw_angle_rad: float | None = None,
+    own_mask: np.ndarray | None = None,
 ) -> GraspPeak | None:
     """Best parallel-jaw grasp on ``region_mask`` (H, W) bool of ``depth_m`` (H, W) metres.
 
@@ -131,9 +132,13 @@ def graspability(
     ``jaw_angle_rad``: a prescribed jaw angle in the image (e.g. across a bar): the map
     is computed at that angle only, Graspability choosing the position; only when no
     position is graspable there are the ``cfg.orientations`` angles searched (the
-    peak's ``fallback`` is then True). Returns None when no position is graspable.
+    peak's ``fallback`` is then True). ``own_mask`` (H, W) bool: more of the same part
+    that the closing pads may sweep over (a bolt's shank beside its head: narrower, it
+    moves with the head); the finger footprints still collide with it. Returns None when
+    no position is graspable.
     """
-    peaks = graspability_peaks(depth_m, K, region_mask, gripper, cfg, 1, bbox=bbox, jaw_angle_rad=jaw_angle_rad)
+    peaks = graspability_peaks(depth_m, K, region_mask, gripper, cfg, 1, bbox=bbox, jaw_angle_rad=jaw_angle_rad,
+                               own_mask=own_mask)
     return peaks[0] if peaks else None
 
 
@@ -147,12 +152,14 @@ def graspability_peaks(
     nms_m: float | None = None,
     bbox: tuple[int, int, int, int] | None = None,
     jaw_angle_rad: float | None = None,
+    own_mask: np.ndarray | None = None,
 ) -> list[GraspPeak]:
     """Up to ``top`` grasps on ``region_mask``, best first, from one computation of the maps:
     after each peak, every position within ``nms_m`` (default: half the opening) of it is
     taken out (non-maximum suppression). The first is :func:`graspability`'s peak."""
     _check(depth_m, K, region_mask, top)
-    got = _setup(np.asarray(depth_m, dtype=np.float32), np.asarray(K, np.float64), region_mask, gripper, cfg, bbox)
+    got = _setup(np.asarray(depth_m, dtype=np.float32), np.asarray(K, np.float64), region_mask, gripper, cfg, bbox,
+                 own_mask)
     if got is None:
         return []
     ctx, args = got
@@ -197,7 +204,7 @@ def _check(depth_m, K, region_mask, top: int) -> None:
         raise UserError(f"graspability: top must be >= 1, got {top}")
 
 
-def _setup(depth, K, region_mask, gripper, cfg, bbox):
+def _setup(depth, K, region_mask, gripper, cfg, bbox, own_mask=None):
     """(context, _angle_maps arguments) of one region, or None when it has no measured pixel.
 
     The region of interest is the region's box plus the gripper's reach. Where that reaches
@@ -252,6 +259,13 @@ def _setup(depth, K, region_mask, gripper, cfg, bbox):
     m_roi[b0 - r0 : b1 - r0, b2 - c0 : b3 - c0] = reg_box
     # one warp carries both: region pixels as negative depth
     signed = np.where(m_roi, -d_roi, d_roi).astype(np.float32)
+    own = None
+    if own_mask is not None:
+        own = np.zeros(d_roi.shape, np.uint8)
+        o0, o1, p0, p1 = max(r0, 0), min(r0 + d_roi.shape[0], h_img), max(c0, 0), min(c0 + d_roi.shape[1], w_img)
+        own[o0 - r0 : o1 - r0, p0 - c0 : p1 - c0] = own_mask[o0:o1, p0:p1] & ~region_mask[o0:o1, p0:p1]
+        # grown by the median filter's reach and a pixel: the filter spreads the peg's edge
+        own = cv2.dilate(own, np.ones((cfg.median_px + 2,) * 2, np.uint8))
     hr, wr = d_roi.shape
     side = int(math.ceil(math.hypot(hr, wr) * scale)) + 2
     src_c = np.array([(wr - 1) / 2.0, (hr - 1) / 2.0])
@@ -262,7 +276,7 @@ def _setup(depth, K, region_mask, gripper, cfg, bbox):
     ctx = {"side": side, "wr": wr, "hr": hr, "c0": c0, "r0": r0, "fw_px": fw_px,
            "ins": gripper.insertion_depth_m, "ppm": ppm, "px_per_m": px_per_m}
     args = (signed, side, src_c, dst_c, scale, gap_px, fw_px, ft_px, finger_off, min_ins,
-            cfg.sigma_m * ppm, cfg, palm)
+            cfg.sigma_m * ppm, cfg, palm, own)
     return ctx, args
 
 
@@ -291,13 +305,14 @@ def _centred(m_r: np.ndarray, ok: np.ndarray, yr: int, xr: int, fw_px: int) -> t
 
 
 def _angle_maps(thetas, signed, side, src_c, dst_c, scale, gap_px, fw_px, ft_px, finger_off,
-                min_ins, sigma_px, cfg, palm=None) -> list[dict]:
+                min_ins, sigma_px, cfg, palm=None, own=None) -> list[dict]:
     """The smoothed Graspability map of every jaw angle in ``thetas`` (image radians), in
     the rotated frame of each (``M`` maps its pixels back to the region of interest).
 
     ``palm``: ``(rows, cols, finger_length_m)``: the palm's footprint (across, along the
     jaw axis) in the rotated frame and how far above the tips its underside is; the
     tips may go no deeper than ``finger_length_m`` below the highest surface under it.
+    ``own``: (uint8, the region of interest's shape) pixels the pads' sweep ignores.
     """
     import cv2
 
@@ -319,7 +334,8 @@ def _angle_maps(thetas, signed, side, src_c, dst_c, scale, gap_px, fw_px, ft_px,
         )
         # the closing pads sweep the gap: whatever else shows there above the tips would be
         # squeezed with (or stop) the pads, so it bounds the tips like the finger footprints
-        z_o = cv2.erode(np.where(m_r, FREE_DEPTH_M, d_r).astype(np.float32),
+        swept = m_r if own is None else m_r | (cv2.warpAffine(own, M, (side, side), flags=flags) > 0)
+        z_o = cv2.erode(np.where(swept, FREE_DEPTH_M, d_r).astype(np.float32),
                         np.ones((fw_px, gap_px), np.uint8), borderType=border,
                         borderValue=FREE_DEPTH_M)
         ok &= z_c + min_ins <= z_o

@@ -33,6 +33,7 @@ min_score: 0.8            # model detections below this score are dropped (0.8: 
 min_region_px: 30         # smaller regions (and holes) are ignored
 plane_inlier_m: 0.003     # ring top-face inliers for the hole's plane and circle fit
 approach_inlier_m: 0.002  # top-face inliers of the RANSAC plane giving G's approach and long axis
+approach: face           # G's approach: face (the grasped face's normal) or view (the camera's ray through G: round heads)
 same_object_fraction: 0.5 # object_recog: share of a region inside one object mask
 max_pair_gap_m: 0.002     # no pair where the grasping region is farther (3D, beyond 1.5 px) from the hole's ring: a bar lying over a neighbour's ring; null = eq. 2 alone
 max_tilt_deg: 60.0        # action regions seen more obliquely (normal vs view ray) are left out
@@ -43,6 +44,7 @@ cover_dz_m: 0.008         # ... nearer by at least this
 cover_band_m: 0.005       # ... looked for this far outside the part's outline
 prefer_approach_tilt_deg: 25.0  # grasps leaning more from the view ray are chosen last (Graspability checks along the view); 90 = off
 prefer_max_turn_deg: 25.0  # grasps whose pads must turn the bar more than this to square it (oblique fallback jaw) are chosen after the others; 90 = off
+max_turn_deg: 90.0        # ... and more than this are no candidate (a bolt's round head rolls instead of squaring); 90 = keep all
 path_check: true        # 3D check of the open gripper's path (pre-grasp -> grasp) against the depth image and bin; blocked grasps last
 path_margin_m: 0.004    # a gripper point this far behind the observed surface is inside matter
 pre_grasp_m: 0.06       # the approach starts this far back from the grasp pose

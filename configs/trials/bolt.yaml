@@ -27,3 +27,10 @@ estimator_overrides:
   # neighbour under them almost everywhere on a pile (no graspable position on any head)
   gripper:
     opening_m: 0.04
+    # past the round head's equator (9.5 mm below its top): pads that touch it above the
+    # equator push it down and it turns about the jaw in the lift (slip 3 of 6 at 4 mm)
+    min_insertion_m: 0.011
+  # pads closing on the head obliquely roll it rather than square it: no such grasp
+  max_turn_deg: 10.0
+  # a round head has no face: along the camera's ray (the face normal leant 10-20 deg)
+  approach: view

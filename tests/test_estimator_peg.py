@@ -1,0 +1,96 @@
+"""estimator: a part held on a round head with a peg beside it (a bolt lying in the bin) on
+analytic depth images -- the pads close over the part's own shank, and grasps that would
+close on the head obliquely are refused when ``max_turn_deg`` asks."""
+
+import math
+
+import numpy as np
+
+from funcbin.estimator import synthetic as S
+from funcbin.estimator.config import EstimatorConfig, Gripper
+from funcbin.estimator.estimate import estimate
+from funcbin.estimator.graspability import graspability_peaks
+
+K = S.camera_K()
+FLOOR_M = 0.80
+# the built-in bolt lying on the floor: a 19 mm head 8 mm long, a 12 mm shank 40 mm long
+# whose top is 3.5 mm below the head's
+HEAD_TOP_M, SHANK_TOP_M = FLOOR_M - 0.019, FLOOR_M - 0.0155
+BOLT_GRIPPER = Gripper(opening_m=0.04, min_insertion_m=0.011)
+X0 = 0.08  # the head 8 cm right of the optical axis: the view ray through it leans 6 deg
+
+
+def _bolt(neighbour: bool = False):
+    """(depth, head mask, shank mask): a bolt along the camera's x, head at x = X0; with
+    ``neighbour`` another shank lies across the bolt's line 26 mm beside the head, where a
+    finger closing across the bolt goes down."""
+    depth = np.full((480, 640), FLOOR_M, np.float32)
+    inst = np.zeros(depth.shape, np.int32)
+    head = S.add_block(depth, inst, K, (X0, 0.0), (0.008, 0.019), HEAD_TOP_M)
+    shank = S.add_block(depth, inst, K, (X0 + 0.024, 0.0), (0.040, 0.012), SHANK_TOP_M)
+    if neighbour:
+        S.add_block(depth, inst, K, (X0, 0.026), (0.06, 0.012), SHANK_TOP_M)
+    return depth, head, shank
+
+
+def test_the_pads_close_across_a_bolts_head_over_its_own_shank():
+    cfg = EstimatorConfig(gripper=BOLT_GRIPPER)
+    depth, head, shank = _bolt()
+    across = math.pi / 2  # the jaws close along the image's y: across the bolt
+    # the closing pads sweep a band 22 mm wide along the bolt: over the head's 8 mm and the
+    # shank beside it, only 3.5 mm lower; counted as an obstacle, nothing is graspable there
+    alone = graspability_peaks(depth, K, head, cfg.gripper, cfg.graspability, 1, jaw_angle_rad=across)
+    assert not alone or alone[0].fallback
+    # the shank is the same part, narrower than the head: the pads may pass over it
+    own = graspability_peaks(depth, K, head, cfg.gripper, cfg.graspability, 1, jaw_angle_rad=across,
+                             own_mask=shank)
+    assert own and not own[0].fallback
+    assert abs(own[0].jaw_angle_rad - across) < 1e-6
+    # past the head's equator: tips at least min_insertion below the top, above the floor
+    assert own[0].tip_depth_m - HEAD_TOP_M >= BOLT_GRIPPER.min_insertion_m
+    assert own[0].tip_depth_m <= FLOOR_M + 1e-6  # float32 depth
+
+
+def _masks(head, shank):
+    return [{"category": "grasping", "function": "grasping", "region_class": None, "mask": head, "score": 1.0,
+             "part_id": 1},
+            {"category": "action", "function": "action", "region_class": None, "mask": shank, "score": 1.0,
+             "part_id": 1}]
+
+
+def test_a_lone_bolt_is_grasped_across_its_head_and_its_tip_is_a():
+    depth, head, shank = _bolt()
+    est = estimate(depth, K, _masks(head, shank), EstimatorConfig(gripper=BOLT_GRIPPER, max_turn_deg=10.0))
+    assert est["candidates"], est.get("reason")
+    c = est["candidates"][0]
+    assert abs(c["G"]["jaw_angle_rad"] - math.pi / 2) < 0.05  # across the bolt (along the image's y)
+    assert abs(c["G"]["turn_rad"]) < 1e-6
+    # A: the shank's far end, on its axis (6 mm below the crest), the axis out of the tip
+    a = np.asarray(c["A"]["position_cam"])
+    assert abs(a[0] - (X0 + 0.044)) < 1.5e-3 and abs(a[1]) < 1.5e-3
+    assert np.asarray(c["A"]["axis_cam"])[0] > 0.99
+
+
+def test_max_turn_deg_refuses_grasps_that_close_on_the_head_obliquely():
+    depth, head, shank = _bolt(neighbour=True)
+    masks = _masks(head, shank)
+    # the neighbour is under a finger across the bolt: only oblique jaws are graspable
+    loose = estimate(depth, K, masks, EstimatorConfig(gripper=BOLT_GRIPPER))
+    assert loose["candidates"]
+    assert all(abs(c["G"]["turn_rad"]) > math.radians(10) for c in loose["candidates"])
+    strict = estimate(depth, K, masks, EstimatorConfig(gripper=BOLT_GRIPPER, max_turn_deg=10.0))
+    assert strict["candidates"] == []
+    assert "max_turn_deg" in strict["reason"]
+
+
+def test_approach_view_goes_along_the_cameras_ray_through_g():
+    depth, head, shank = _bolt()
+    T = np.eye(4)  # world = camera: the *_world fields are the camera frame's
+    face = estimate(depth, K, _masks(head, shank), EstimatorConfig(gripper=BOLT_GRIPPER), T)
+    view = estimate(depth, K, _masks(head, shank), EstimatorConfig(gripper=BOLT_GRIPPER, approach="view"), T)
+    g_face, g_view = face["candidates"][0]["G"], view["candidates"][0]["G"]
+    # the head's flat top faces the camera squarely: its normal is the optical axis
+    assert np.allclose(g_face["approach_world"], [0.0, 0.0, 1.0], atol=1e-3)
+    ray = np.asarray(g_view["position_world"]) / np.linalg.norm(g_view["position_world"])
+    assert np.allclose(g_view["approach_world"], ray, atol=1e-3)
+    assert abs(np.asarray(g_view["jaw_axis_world"]) @ ray) < 1e-3  # the jaw square to the approach
