@@ -141,8 +141,8 @@ class EstimatorConfig:
     # top-face inliers of the RANSAC plane giving G's approach (and the long axis)
     approach_inlier_m: float = 0.002
     # G's approach: ``face`` along the grasped face's normal (a bar lying tilted is
-    # gripped square to its sides); ``view`` along the camera's ray through G (a round
-    # head has no face: its normal leans wherever the fitted patch lies)
+    # gripped square to its sides); ``view`` along the camera's optical axis (an overhead
+    # camera's down: a round head has no face, its fitted patch leans and one pad with it)
     approach: str = "face"
     same_object_fraction: float = 0.5  # object_recog: share of a region inside the object mask
     # a grasping region whose nearest point (3D) is farther than this from a hole's ring

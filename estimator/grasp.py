@@ -92,8 +92,8 @@ def _grasp_params(peak: GraspPeak, region_mask, depth, K, cfg, T_world_cam, jaw_
     computed for; None (or a fallback peak): the jaw is the peak's image angle.
     """
     pos, n, px = _top_face(peak, region_mask, depth, K, cfg)
-    if cfg.approach == "view":  # the camera's ray through G (the top face: square to it)
-        n = -pos / np.linalg.norm(pos)
+    if cfg.approach == "view":  # along the camera's optical axis (an overhead camera: straight down)
+        n = np.array([0.0, 0.0, -1.0])
     approach = -n  # from the gripper into the part
     jaw, img_jaw = _jaw_axes(peak, px, pos, n, K, jaw_hint)
     approach, insertion, hits, tilt = _clear_approach(peak, pos, approach, jaw, depth, K, cfg, T_world_cam)

@@ -83,14 +83,17 @@ def test_max_turn_deg_refuses_grasps_that_close_on_the_head_obliquely():
     assert "max_turn_deg" in strict["reason"]
 
 
-def test_approach_view_goes_along_the_cameras_ray_through_g():
+def test_approach_view_goes_along_the_optical_axis_where_the_face_leans():
     depth, head, shank = _bolt()
+    # the patch of a round head the plane is fitted to leans: here 8.5 deg across the bolt
+    v = np.nonzero(head)[0] + 0.5
+    depth[head] += 0.15 * (v - v.mean()) / K[1, 1] * HEAD_TOP_M
     T = np.eye(4)  # world = camera: the *_world fields are the camera frame's
     face = estimate(depth, K, _masks(head, shank), EstimatorConfig(gripper=BOLT_GRIPPER), T)
     view = estimate(depth, K, _masks(head, shank), EstimatorConfig(gripper=BOLT_GRIPPER, approach="view"), T)
     g_face, g_view = face["candidates"][0]["G"], view["candidates"][0]["G"]
-    # the head's flat top faces the camera squarely: its normal is the optical axis
-    assert np.allclose(g_face["approach_world"], [0.0, 0.0, 1.0], atol=1e-3)
-    ray = np.asarray(g_view["position_world"]) / np.linalg.norm(g_view["position_world"])
-    assert np.allclose(g_view["approach_world"], ray, atol=1e-3)
-    assert abs(np.asarray(g_view["jaw_axis_world"]) @ ray) < 1e-3  # the jaw square to the approach
+    lean = np.degrees(np.arccos(np.asarray(g_face["approach_world"]) @ [0.0, 0.0, 1.0]))
+    assert 5.0 < lean < 12.0  # the face normal leans with the patch: one pad goes deeper
+    # view: straight along the optical axis (an overhead camera's down), both pads level
+    assert np.allclose(g_view["approach_world"], [0.0, 0.0, 1.0], atol=1e-6)
+    assert abs(g_view["jaw_axis_world"][2]) < 1e-6

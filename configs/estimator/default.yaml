@@ -33,7 +33,7 @@ min_score: 0.8            # model detections below this score are dropped (0.8: 
 min_region_px: 30         # smaller regions (and holes) are ignored
 plane_inlier_m: 0.003     # ring top-face inliers for the hole's plane and circle fit
 approach_inlier_m: 0.002  # top-face inliers of the RANSAC plane giving G's approach and long axis
-approach: face           # G's approach: face (the grasped face's normal) or view (the camera's ray through G: round heads)
+approach: face           # G's approach: face (the grasped face's normal) or view (the camera's optical axis: round heads)
 same_object_fraction: 0.5 # object_recog: share of a region inside one object mask
 max_pair_gap_m: 0.002     # no pair where the grasping region is farther (3D, beyond 1.5 px) from the hole's ring: a bar lying over a neighbour's ring; null = eq. 2 alone
 max_tilt_deg: 60.0        # action regions seen more obliquely (normal vs view ray) are left out

@@ -32,5 +32,6 @@ estimator_overrides:
     min_insertion_m: 0.011
   # pads closing on the head obliquely roll it rather than square it: no such grasp
   max_turn_deg: 10.0
-  # a round head has no face: along the camera's ray (the face normal leant 10-20 deg)
+  # a round head has no face: straight down the optical axis (its fitted patch leant
+  # 10-20 deg and a pad with it: fingers on the floor in 5 of 25 piles)
   approach: view
