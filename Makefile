@@ -5,7 +5,7 @@ CONFIG  ?= configs/datasets/default.yaml
 DATASET ?= data/default
 JOBS    ?= 2
 
-.PHONY: install dataset parts test lint train export trials trials-paper bench bench-datagen bench-train bench-infer bench-estimator bench-serve clean
+.PHONY: install dataset parts test lint train export parts-models trials trials-paper trials-parts bench bench-datagen bench-train bench-infer bench-estimator bench-serve clean
 
 install: $(STAMP)
 
@@ -30,14 +30,29 @@ lint: $(STAMP)
 
 CUDA     = $$($(PY) -c "import torch;print(int(torch.cuda.is_available()))")
 MODEL   ?= runs/export/joint.pt
+RUN     ?= runs/train_joint
+EPOCHS  ?=
 
 # the one model the estimator and the trials need: function regions and whole parts together
 # (task joint; docs/experiments/2026-12-17-joint-model.md)
 train: $(STAMP)
-	.venv/bin/funcbin train --config $$(test $(CUDA) = 1 && echo configs/train/paper.yaml || echo configs/train/cpu_joint.yaml) --task joint --dataset $(DATASET) --out runs/train_joint
+	.venv/bin/funcbin train --config $$(test $(CUDA) = 1 && echo configs/train/paper.yaml || echo configs/train/cpu_joint.yaml) --task joint --dataset $(DATASET) --out $(RUN) $(if $(EPOCHS),--epochs $(EPOCHS))
 
 export: $(STAMP)
-	.venv/bin/funcbin export --checkpoint runs/train_joint/last.pt --out $(MODEL) --dataset $(DATASET)
+	.venv/bin/funcbin export --checkpoint $(RUN)/last.pt --out $(MODEL) --dataset $(DATASET)
+
+# the built-ins beyond the rods (the plate, the bolt): a dataset, a 4-epoch joint model and
+# its export each (about 45 min a part on 2 cores), then 25 piles of trials on model and oracle masks
+parts-models: $(STAMP)
+	for p in plate bolt; do \
+	  $(MAKE) dataset CONFIG=configs/datasets/$$p.yaml DATASET=data/$$p && \
+	  $(MAKE) train DATASET=data/$$p RUN=runs/train_$$p EPOCHS=4 && \
+	  $(MAKE) export DATASET=data/$$p RUN=runs/train_$$p MODEL=runs/export/$$p.pt || exit 1; done
+
+trials-parts: $(STAMP)
+	for p in plate bolt; do \
+	  .venv/bin/funcbin trials --config configs/trials/$$p.yaml --model runs/export/$$p.pt --trials 25 --out runs/trials-$$p/model && \
+	  .venv/bin/funcbin trials --config configs/trials/$$p.yaml --oracle --trials 25 --out runs/trials-$$p/oracle || exit 1; done
 
 # a quick smoke run (3 piles a rod): too few trials to separate the methods
 trials: $(STAMP)
