@@ -20,13 +20,13 @@ from funcbin.assembly.geometry import (
 )
 from funcbin.assembly.gripper import Gripper
 from funcbin.assembly.trial import (
-    Peg,
     TrialConfig,
     TrialScene,
     assembly_target,
     part_holes,
     shaft_position,
 )
+from funcbin.labels.geometry import Peg
 
 log = logging.getLogger(__name__)
 

@@ -7,9 +7,11 @@ Per frame, of the chosen candidate:
   ring's inner circle there, which is what the estimator measures; scene.json gives
   the mid-bore centre, so the top is ``centre - axis * depth / 2`` with the bore length
   from the part's labels). Assembly hole: the part's ``meta["assembly_region"]``, else
-  the hole categories of ``action_classes``.
-- ``a_lat_mm``: distance from A to that hole's axis (what insertion needs; independent
-  of the bore length).
+  the hole categories of ``action_classes``. A part whose assembly region is a peg (a
+  bolt's shank, ``labels.geometry.assembly_peg``): the nearest peg's tip on its axis,
+  from each part's pose, the peg's radius for ``same_part``.
+- ``a_lat_mm``: distance from A to that hole's (or peg's) axis (what insertion needs;
+  independent of the bore length).
 - ``g_on_grasping``: the function map at G's pixel is a grasping category.
 - ``same_part``: G's pixel lies on the part that owns that hole, and A is within the
   hole's radius of it.
@@ -28,9 +30,10 @@ from funcbin.labels import taxonomy
 log = logging.getLogger(__name__)
 
 
-def _part_info(scene_json: dict, dataset: Path) -> tuple[str | None, dict[str, float], str | None]:
-    """(family, {hole region name: bore length m}, assembly region name) of the scene's
-    part, from its labels (``meta["assembly_region"]`` names the hole to assemble)."""
+def _part_info(scene_json: dict, dataset: Path) -> tuple[str | None, dict[str, float], str | None, object]:
+    """(family, {hole region name: bore length m}, assembly region name, its Peg or None)
+    of the scene's part, from its labels (``meta["assembly_region"]`` names the hole to
+    assemble, or the peg)."""
     from funcbin.datagen.io import resolve_part_file
     from funcbin.errors import UserError
 
@@ -43,11 +46,14 @@ def _part_info(scene_json: dict, dataset: Path) -> tuple[str | None, dict[str, f
             part = load_part(p)
         except (UserError, OSError) as e:
             log.warning("%s: cannot read the part (%s); A is compared at mid-bore", p, e)
-            return None, {}, None
+            return None, {}, None, None
+        from funcbin.labels.geometry import assembly_peg
+
         depths = {r.name: float(r.hole.depth_m) for r in part.regions if r.hole is not None}
-        return part.family, depths, part.meta.get("assembly_region")
+        peg = assembly_peg(part)
+        return part.family, depths, part.meta.get("assembly_region"), peg[1] if peg else None
     log.warning("%s: part file not found; A is compared at mid-bore", name or "scene.json part_file")
-    return None, {}, None
+    return None, {}, None, None
 
 
 def assembly_categories(family: str | None, action_classes: list[str] | None) -> set[int] | None:
@@ -65,12 +71,17 @@ def frame_truth(frame: dict, dataset: Path, action_classes: list[str] | None) ->
     """Ground truth of one frame for ``score_candidate``: holes (top centres, axes, radii,
     owner part ids), the grasping category ids and the maps."""
     sj = frame["scene"]
-    family, depths, assembly_region = _part_info(sj, dataset)
+    family, depths, assembly_region, peg = _part_info(sj, dataset)
     keep = assembly_categories(family, action_classes)
     removed = set(int(k) for k in frame["frame"].get("removed", []))
     holes = []
     for p in frame["frame"].get("parts", []):
         if int(p["id"]) in removed:
+            continue
+        if peg is not None:  # the peg's tip and axis, where the part lies
+            T = np.asarray(p["T_cam_part"], dtype=np.float64)
+            holes.append({"part": int(p["id"]), "top": T[:3, :3] @ peg.centre + T[:3, 3],
+                          "axis": T[:3, :3] @ peg.axis, "radius": peg.diameter_m / 2})
             continue
         for h in p.get("holes", []):
             if assembly_region is not None:

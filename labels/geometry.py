@@ -5,6 +5,8 @@ Pure functions on numpy arrays (vertices ``(V, 3) float`` metres, faces ``(F, 3)
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 # positions closer than this (metres) are one point when welding for topology
@@ -243,3 +245,40 @@ def split_shared_vertices(vertices: np.ndarray, faces: np.ndarray, face_label: n
     new_faces = remap[inverse.reshape(-1)].reshape(-1, 3)
     new_vertices = v[uniq[order, 0]]
     return new_vertices, new_faces, uniq[order, 1]
+
+
+@dataclass(frozen=True)
+class Peg:
+    """A part's peg (a bolt's shank), part frame: ``centre`` its tip on its axis, ``axis``
+    the unit direction out of the tip, ``diameter_m``. Read like a hole (centre, axis,
+    diameter) by the judge and the trial's measures: the tip goes into a socket."""
+
+    centre: np.ndarray
+    axis: np.ndarray
+    diameter_m: float
+
+
+def assembly_peg(part) -> tuple[str, Peg] | None:
+    """``(region name, Peg)`` when ``meta["assembly_region"]`` names an action region with no
+    hole (a shank: it goes into a socket), else None. Its axis is ``meta["axis"]`` (or the
+    region's principal axis), pointing away from the grasping regions; the tip is the
+    region's farthest extent along it, on the axis line; the diameter ``major_diameter_m``
+    (or twice the region's largest distance from the axis)."""
+    name = part.meta.get("assembly_region")
+    region = next((r for r in part.regions if r.name == name), None)
+    if region is None or region.function != "action" or region.hole is not None:
+        return None
+    v = np.asarray(part.mesh.vertices, dtype=np.float64)
+    vreg = np.asarray(part.vertex_region)
+    pts = v[vreg == region.id]
+    c = pts.mean(axis=0)
+    axis = part.meta.get("axis")
+    axis = np.asarray(axis, dtype=np.float64) if axis is not None else np.linalg.svd(pts - c, full_matrices=False)[2][0]
+    axis = axis / np.linalg.norm(axis)
+    grasp = v[np.isin(vreg, [r.id for r in part.regions if r.function == "grasping"])]
+    if len(grasp) and (c - grasp.mean(axis=0)) @ axis < 0:
+        axis = -axis
+    rel = pts - c
+    radial = np.linalg.norm(rel - np.outer(rel @ axis, axis), axis=1)
+    d = float(part.meta.get("major_diameter_m") or 2.0 * radial.max())
+    return name, Peg(c + float((rel @ axis).max()) * axis, axis, d)

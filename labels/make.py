@@ -295,7 +295,7 @@ def make_bolt(spec: BoltSpec = BOLT) -> Part:
         Region(1, "shank", "action", None, None, None),
     ]
     meta = {
-        "assembly_region": "shank",  # the shank's tip goes into a socket (assembly.trial.assembly_peg)
+        "assembly_region": "shank",  # the shank's tip goes into a socket (labels.geometry.assembly_peg)
         "axis": [1.0, 0.0, 0.0],
         "socket_diameter_m": spec.socket_diameter_m,
         "major_diameter_m": spec.major_diameter_m,

@@ -346,9 +346,9 @@ def test_a_plate_held_by_its_edges_goes_onto_its_peg(tmp_path):
 def test_a_steel_bolt_held_by_its_head_goes_tip_first_into_its_socket(tmp_path):
     # the shank's tip and axis (A with axis_world) turned straight down over the socket
     from funcbin.assembly.config import load_trials_config
-    from funcbin.assembly.trial import assembly_peg
     from funcbin.datagen.decompose import collision_obj
     from funcbin.labels import load_part
+    from funcbin.labels.geometry import assembly_peg
 
     part = load_part("labels/parts/bolt.ply")
     name, peg = assembly_peg(part)

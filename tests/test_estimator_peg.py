@@ -3,6 +3,7 @@ analytic depth images -- the pads close over the part's own shank, and grasps th
 close on the head obliquely are refused when ``max_turn_deg`` asks."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -97,3 +98,33 @@ def test_approach_view_goes_along_the_optical_axis_where_the_face_leans():
     # view: straight along the optical axis (an overhead camera's down), both pads level
     assert np.allclose(g_view["approach_world"], [0.0, 0.0, 1.0], atol=1e-6)
     assert abs(g_view["jaw_axis_world"][2]) < 1e-6
+
+
+def test_estimate_eval_scores_a_bolts_a_against_its_shanks_tip():
+    from funcbin.estimator.evaluate import frame_truth, score_candidate
+    from funcbin.labels import load_part
+    from funcbin.labels.geometry import assembly_peg
+    from funcbin.paths import parts_dir
+
+    _, peg = assembly_peg(load_part(parts_dir("") / "bolt.ply"))
+    # the bolt 0.7 m in front of the camera, turned 90 deg about the optical axis
+    T = np.eye(4)
+    T[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    T[:3, 3] = [0.01, -0.02, 0.7]
+    inst = np.zeros((480, 640), np.int32)
+    fn = np.zeros_like(inst)
+    inst[200:280, 280:360], fn[200:280, 280:360] = 1, 1  # G's pixel: the bolt's grasping region
+    frame = {"scene": {"part_file": "labels/parts/bolt.ply"},
+             "frame": {"parts": [{"id": 1, "T_cam_part": T.tolist(), "holes": []}]},
+             "instance": inst, "function": fn, "K": K}
+    truth = frame_truth(frame, Path("."), None)
+    tip = T[:3, :3] @ peg.centre + T[:3, 3]
+    assert len(truth["holes"]) == 1 and np.allclose(truth["holes"][0]["top"], tip)
+    # A 2 mm beside the tip (across the shank) and 3 mm back along it
+    side = np.cross(T[:3, :3] @ peg.axis, [0.0, 0.0, 1.0])
+    a = tip + 0.002 * side / np.linalg.norm(side) - 0.003 * (T[:3, :3] @ peg.axis)
+    c = {"G": {"position_cam": [0.0, 0.0, 0.7]}, "A": {"position_cam": a.tolist()}}
+    m = score_candidate(c, truth)
+    assert abs(m["a_err_mm"] - np.hypot(2.0, 3.0)) < 0.01
+    assert abs(m["a_lat_mm"] - 2.0) < 0.01  # off the axis: what the socket cares about
+    assert m["same_part"] and m["g_on_grasping"]
