@@ -76,8 +76,10 @@ def regions_of(depth, K, masks, cfg: EstimatorConfig):
         elif fn == "action":
             if cls is not None and keep_cls and cls not in keep_cls:
                 continue
-            if cls is not None and cls in assist_classes:
-                pending.append(i)  # a hole mask: the rings come first
+            if cls in assist_classes:
+                # a hole mask (its family has rings of its class; a classless family's when
+                # it has rings at all: a plate's hole, not a bolt's shank): the rings come first
+                pending.append(i)
                 continue
             r = surface_region(i, fn, cls, mask, depth, K, cfg.min_region_px, part, score)
             if r is not None:

@@ -354,3 +354,16 @@ def test_bolt_without_action_assist_takes_its_action_mask_directly():
     assert abs(a[0] - 0.05) < 1.5e-3 and abs(a[1]) < 1e-3 and 0.786 < a[2] < 0.786 + 0.006
     assert np.asarray(c["A"]["axis_cam"]) @ np.array([1.0, 0.0, 0.0]) > 0.99
     assert head[_pixel(c["G"]["position_cam"])]
+
+
+def test_a_classless_familys_hole_mask_is_a_hole_not_the_floor_behind_it():
+    # a plate-like family: rings and holes with no region class (a model gives both masks)
+    depth, inst, lab, masks, objects = _scene([ROD])
+    plain = [dict(m, region_class=None, category=m["function"]) for m in masks]
+    est = estimate(depth, K, plain, EstimatorConfig(action_classes=[]))
+    assert est["candidates"]
+    for c in est["candidates"]:
+        a = np.array(c["A"]["position_cam"])
+        # on the ring's top plane at a hole's centre; the hole's own pixels see the floor
+        # 15 mm lower, which is no action point
+        assert _hole_owner(a, [ROD])[1] < 0.003, a
