@@ -87,6 +87,10 @@ def regions_of(depth, K, masks, cfg: EstimatorConfig):
     return grasping, action, (pending, masks, rings, hole_masks)
 
 
+# a peg's seen surface lies within this of its crest (a 12 mm shank's reaches 6 mm down)
+PEG_BAND_M = 0.008
+
+
 def peg_tip(x: Region, y: Region, min_elongation: float) -> tuple[np.ndarray, np.ndarray] | None:
     """A on a peg-like action region (a bolt's shank, lying) paired with grasping region
     ``y``: ``(the tip on the peg's axis (3,), the unit axis out of the tip (3,))``, camera
@@ -102,12 +106,19 @@ def peg_tip(x: Region, y: Region, min_elongation: float) -> tuple[np.ndarray, np
     if elong < min_elongation:
         return None
     c = x.points.mean(axis=0)
+    towards_cam = n if n @ c < 0 else -n
+    # a model's mask spills past the peg's edge onto what lies below it (the floor 15 mm
+    # under a bolt's crest): only the points within PEG_BAND_M of the crest are the peg's
+    h = (x.points - c) @ towards_cam
+    pts = x.points[h >= float(np.percentile(h, 90)) - PEG_BAND_M]
+    if len(pts) < 10:
+        return None
+    c = pts.mean(axis=0)
     if (c - y.points.mean(axis=0)) @ axis < 0:
         axis = -axis
-    s = (x.points - c) @ axis
-    t = (x.points - c) @ np.cross(n, axis)
+    s = (pts - c) @ axis
+    t = (pts - c) @ np.cross(n, axis)
     r = 0.5 * float(np.percentile(t, 98) - np.percentile(t, 2))
-    towards_cam = n if n @ c < 0 else -n
     return c + float(np.percentile(s, 99.5)) * axis - (np.pi / 4) * r * towards_cam, axis
 
 

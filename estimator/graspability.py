@@ -263,8 +263,10 @@ def _setup(depth, K, region_mask, gripper, cfg, bbox, own_mask=None):
     if own_mask is not None:
         own = np.zeros(d_roi.shape, np.uint8)
         o0, o1, p0, p1 = max(r0, 0), min(r0 + d_roi.shape[0], h_img), max(c0, 0), min(c0 + d_roi.shape[1], w_img)
-        own[o0 - r0 : o1 - r0, p0 - c0 : p1 - c0] = own_mask[o0:o1, p0:p1] & ~region_mask[o0:o1, p0:p1]
-        # grown by the median filter's reach and a pixel: the filter spreads the peg's edge
+        own[o0 - r0 : o1 - r0, p0 - c0 : p1 - c0] = own_mask[o0:o1, p0:p1] | region_mask[o0:o1, p0:p1]
+        # the part (region and peg) grown by the median filter's reach and a pixel: the filter
+        # spreads its edges, and a model's masks miss a pixel or two of it at their borders
+        # (a bolt's head mask short of the head by 27 of 185 pixels blocked every grasp)
         own = cv2.dilate(own, np.ones((cfg.median_px + 2,) * 2, np.uint8))
     hr, wr = d_roi.shape
     side = int(math.ceil(math.hypot(hr, wr) * scale)) + 2
