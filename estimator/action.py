@@ -102,18 +102,22 @@ def peg_tip(x: Region, y: Region, min_elongation: float) -> tuple[np.ndarray, np
         return None
     n = np.asarray(x.normal, dtype=np.float64)
     n = n / np.linalg.norm(n)
-    axis, elong = geometry.long_axis(x.points, n)
-    if elong < min_elongation:
-        return None
     c = x.points.mean(axis=0)
-    towards_cam = n if n @ c < 0 else -n
     # a model's mask spills past the peg's edge onto what lies below it (the floor 15 mm
-    # under a bolt's crest): only the points within PEG_BAND_M of the crest are the peg's
-    h = (x.points - c) @ towards_cam
+    # under a bolt's crest): only the points within PEG_BAND_M of the crest are the peg's,
+    # and its plane, axis and width are theirs (exact masks: every point, the same values)
+    h = (x.points - c) @ (n if n @ c < 0 else -n)
     pts = x.points[h >= float(np.percentile(h, 90)) - PEG_BAND_M]
     if len(pts) < 10:
         return None
+    if len(pts) < len(x.points):
+        c, n = geometry.fit_plane(pts)
+        n = np.asarray(n, dtype=np.float64) / np.linalg.norm(n)
+    axis, elong = geometry.long_axis(pts, n)
+    if elong < min_elongation:
+        return None
     c = pts.mean(axis=0)
+    towards_cam = n if n @ c < 0 else -n
     if (c - y.points.mean(axis=0)) @ axis < 0:
         axis = -axis
     s = (pts - c) @ axis

@@ -128,3 +128,23 @@ def test_estimate_eval_scores_a_bolts_a_against_its_shanks_tip():
     assert abs(m["a_err_mm"] - np.hypot(2.0, 3.0)) < 0.01
     assert abs(m["a_lat_mm"] - 2.0) < 0.01  # off the axis: what the socket cares about
     assert m["same_part"] and m["g_on_grasping"]
+
+
+def test_a_models_masks_short_of_the_head_and_spilling_off_the_shank_still_work():
+    depth, head, shank = _bolt()
+    # as a model's: the head's mask a pixel short of the head where it meets the shank, the
+    # shank's three pixels past its tip onto the floor 15.5 mm below its crest
+    short_head = head.copy()
+    short_head[:, np.nonzero(head.any(axis=0))[0].max()] = False
+    fat_shank = shank.copy()
+    for k in (1, 2, 3):
+        fat_shank[:, k:] |= shank[:, :-k]
+    cfg = EstimatorConfig(gripper=BOLT_GRIPPER, max_turn_deg=10.0)
+    est = estimate(depth, K, _masks(short_head, fat_shank), cfg)
+    # the head's missed rim is the same part: the pads still close across the bolt
+    assert est["candidates"], est.get("reason")
+    c = est["candidates"][0]
+    assert abs(c["G"]["jaw_angle_rad"] - math.pi / 2) < 0.05 and abs(c["G"]["turn_rad"]) < 1e-6
+    # the floor pixels are not the shank's: its tip within 1.5 mm, as from exact masks
+    exact = estimate(depth, K, _masks(head, shank), cfg)["candidates"][0]["A"]["position_cam"]
+    assert np.linalg.norm(np.subtract(c["A"]["position_cam"], exact)) < 1.5e-3
