@@ -102,12 +102,19 @@ def peg_tip(x: Region, y: Region, min_elongation: float) -> tuple[np.ndarray, np
         return None
     n = np.asarray(x.normal, dtype=np.float64)
     n = n / np.linalg.norm(n)
-    c = x.points.mean(axis=0)
+    pts = x.points
+    if len(y.points):  # pixels the head's mask claims too (a model's masks overlap) are the head's
+        from scipy.spatial import cKDTree
+
+        pts = pts[~np.isfinite(cKDTree(y.points).query(pts, distance_upper_bound=1e-6)[0])]
+        if len(pts) < 10:
+            return None
+    c = pts.mean(axis=0)
     # a model's mask spills past the peg's edge onto what lies below it (the floor 15 mm
     # under a bolt's crest): only the points within PEG_BAND_M of the crest are the peg's,
     # and its plane, axis and width are theirs (exact masks: every point, the same values)
-    h = (x.points - c) @ (n if n @ c < 0 else -n)
-    pts = x.points[h >= float(np.percentile(h, 90)) - PEG_BAND_M]
+    h = (pts - c) @ (n if n @ c < 0 else -n)
+    pts = pts[h >= float(np.percentile(h, 90)) - PEG_BAND_M]
     if len(pts) < 10:
         return None
     if len(pts) < len(x.points):

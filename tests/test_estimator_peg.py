@@ -148,3 +148,13 @@ def test_a_models_masks_short_of_the_head_and_spilling_off_the_shank_still_work(
     # the floor pixels are not the shank's: its tip within 1.5 mm, as from exact masks
     exact = estimate(depth, K, _masks(head, shank), cfg)["candidates"][0]["A"]["position_cam"]
     assert np.linalg.norm(np.subtract(c["A"]["position_cam"], exact)) < 1.5e-3
+
+
+def test_shank_pixels_the_heads_mask_claims_too_are_the_heads():
+    depth, head, shank = _bolt()
+    cfg = EstimatorConfig(gripper=BOLT_GRIPPER, max_turn_deg=10.0)
+    exact = estimate(depth, K, _masks(head, shank), cfg)["candidates"][0]["A"]["position_cam"]
+    # as a model's overlapping masks: the shank's covers the head too, whose top is 3.5 mm
+    # higher and 19 mm wide (taken for the shank's, A moves 1.9 mm)
+    c = estimate(depth, K, _masks(head, shank | head), cfg)["candidates"][0]
+    assert np.linalg.norm(np.subtract(c["A"]["position_cam"], exact)) < 1.0e-3
