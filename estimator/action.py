@@ -118,8 +118,8 @@ def peg_tip(x: Region, y: Region, min_elongation: float) -> tuple[np.ndarray, np
     if len(pts) < 10:
         return None
     if len(pts) < len(x.points):
-        c, n = geometry.fit_plane(pts)
-        n = np.asarray(n, dtype=np.float64) / np.linalg.norm(n)
+        n = np.asarray(geometry.fit_plane(pts)[1], dtype=np.float64)
+        n = n / np.linalg.norm(n)
     axis, elong = geometry.long_axis(pts, n)
     if elong < min_elongation:
         return None

@@ -146,7 +146,8 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
             # where the region has none or it runs across that line (part_axis)
             axis, to_a = part_axis(faces[i], cfg, x.action_point)
             # a peg (a bolt's shank) is the same part as its head: the pads may sweep over it
-            own = x.mask if peg_tip(x, g, cfg.graspability.min_elongation) is not None else None
+            peg = peg_tip(x, g, cfg.graspability.min_elongation)
+            own = x.mask if peg is not None else None
             key = (i, j) if to_a or own is not None else i
             if key not in peaks:
                 hint = jaw_across(faces[i], axis, K)
@@ -156,7 +157,7 @@ def _estimate_function(depth, K, masks, cfg, T_world_cam, objects, keep=None):
                 log.debug("action region %d: its grasping region %d has no graspable position", j, i)
                 continue
             cands.append(_candidate(x, grasping[i], obj_g[i] if obj_g is not None else None, objects, peak, G,
-                                    score, depth, K, cfg, T_world_cam))
+                                    score, peg, depth, K, cfg, T_world_cam))
         batch = []
         if fallback and not any(c.G.path_hits == 0 for c in cands):
             batch = list(enumerate(from_hole_masks(pending, depth, K, cfg), start=len(action)))
@@ -211,15 +212,15 @@ def _pairs(batch, grasping, objects, obj_g, K, cfg) -> list[tuple[int, Region, i
     return out
 
 
-def _candidate(x, y, obj, objects, peak, G, score, depth, K, cfg, T_world_cam) -> Candidate:
-    """One candidate of the function method: G on grasping region ``y``, A of action region ``x``."""
+def _candidate(x, y, obj, objects, peak, G, score, peg, depth, K, cfg, T_world_cam) -> Candidate:
+    """One candidate of the function method: G on grasping region ``y``, A of action region ``x``
+    (``peg``: :func:`peg_tip` of the pair, the shank's tip and axis, or None for a hole)."""
     part = y.part_id
     if part is None and obj is not None:
         part = objects[obj].get("part_id")
     # the part's mask: its object mask where object recognition gives it, else the
     # grasping region and the action region's ring
     whole = objects[obj]["mask"] if obj is not None else y.mask | x.support
-    peg = peg_tip(x, y, cfg.graspability.min_elongation)
     A = Action.at(x.action_point, T_world_cam) if peg is None else Action.at(peg[0], T_world_cam, axis=peg[1])
     return Candidate(G=G, A=A, pair_score=score,
                      grasp_confidence=float(peak.confidence), grasping_index=y.index, action_index=x.index,
