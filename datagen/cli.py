@@ -22,7 +22,8 @@ def register(subparsers) -> None:
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--shard", default=None, metavar="K/N",
                    help="generate scenes i with i %% N == K (default: from SLURM_ARRAY_TASK_ID/"
-                        "SLURM_ARRAY_TASK_COUNT or JOB_COMPLETION_INDEX/FUNCBIN_SHARD_COUNT, else 0/1)")
+                        "SLURM_ARRAY_TASK_COUNT or JOB_COMPLETION_INDEX/FUNCBIN_SHARD_COUNT, else 0/1); "
+                        "the shards may share one --out")
     p.add_argument("--resume", action="store_true", help="keep the finished scenes of --out, make the rest")
     p.add_argument("--cell", default=None, help="render for this cell: its camera (size, intrinsics) and bin "
                    "(funcbin/cell.py) over the config's")
@@ -67,8 +68,8 @@ def _generate(args) -> int:
 
     overrides = {}
     if args.scenes is not None:
-        if args.scenes < 0:
-            raise UserError(f"--scenes {args.scenes}: must be >= 0")
+        if args.scenes < 1:
+            raise UserError(f"--scenes {args.scenes}: a dataset needs at least 1 scene")
         overrides["scenes"] = args.scenes
     if args.seed is not None:
         overrides["seed"] = args.seed
@@ -90,7 +91,9 @@ def _generate(args) -> int:
     if s["finalized"]:
         print(f"{args.out}: complete ({cfg.scenes} scenes): dataset.json and annotations/ written")
     else:
-        print(f"{args.out}: shard {shard[0]}/{shard[1]} done; join the shards with `funcbin dataset merge`")
+        print(f"{args.out}: shard {shard[0]}/{shard[1]} done; run the other shards into this --out "
+              "(the last to finish writes the COCO files), or join shard folders with "
+              "`funcbin dataset merge`")
     return 0
 
 

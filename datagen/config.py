@@ -9,6 +9,7 @@ bin's floor).
 
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +22,7 @@ from funcbin.errors import UserError
 
 BUILTIN_PARTS = ("rod_A", "rod_B", "rod_C", "rod_D")
 MAX_FRAMES_PER_SCENE = 100  # image id = scene * 100 + frame + 1
+SPLIT_NAMES = ("train", "val", "test")  # what train, evaluate and estimate read; others: extra_splits
 
 
 @dataclass
@@ -154,9 +156,10 @@ class DatasetConfig:
     parts_per_scene: list[int] = field(default_factory=lambda: [10, 15])
     scenes: int = 100
     seed: int = 0
-    views_per_pile: int = 2
+    views_per_pile: int = 4  # as configs/datasets/default.yaml: the built-in default is that file
     picking_steps: int = 1
     splits: dict = field(default_factory=lambda: {"train": 0.8, "val": 0.1, "test": 0.1})
+    extra_splits: list[str] = field(default_factory=list)  # split names besides train/val/test
     min_visible_px: int = 100
     torchvision_compatible: bool = False
     bin: BinConfig = field(default_factory=BinConfig)
@@ -174,8 +177,8 @@ class DatasetConfig:
             raise ValueError("parts_per_scene: [min, max] with 0 <= min <= max")
         if self.parts_per_scene[1] > 200:
             raise ValueError("parts_per_scene: at most 200 parts a scene")
-        if self.scenes < 0:
-            raise ValueError("scenes: must be >= 0")
+        if self.scenes < 1:
+            raise ValueError(f"scenes: {self.scenes}: a dataset needs at least 1 scene")
         if self.seed < 0:
             raise ValueError("seed: must be >= 0")
         if self.views_per_pile < 1:
@@ -187,11 +190,25 @@ class DatasetConfig:
                              "frames a scene")
         if self.min_visible_px < 0:
             raise ValueError("min_visible_px: must be >= 0")
+        self._check_splits()
+
+    def _check_splits(self) -> None:
         if not isinstance(self.splits, dict) or not self.splits:
             raise ValueError("splits: a mapping of split name -> fraction, e.g. {train: 0.8, val: 0.2}")
+        for name in self.extra_splits:
+            if not name.isidentifier() or name in SPLIT_NAMES:
+                raise ValueError(f"extra_splits: {name!r}: a plain word other than train, val, test")
+            if name not in self.splits:
+                raise ValueError(f"extra_splits: {name!r} is not in splits; give it a fraction there "
+                                 "or drop it")
         for name, frac in self.splits.items():
             if not isinstance(name, str) or not name.isidentifier():
                 raise ValueError(f"splits.{name}: split names must be plain words")
+            if name not in SPLIT_NAMES and name not in self.extra_splits:
+                close = difflib.get_close_matches(name, SPLIT_NAMES, n=1, cutoff=0.4)
+                fix = f"did you mean {close[0]!r}? " if close else ""
+                raise ValueError(f"splits.{name}: not a split name (train, val, test); {fix}a split of "
+                                 f"another name must also be listed in extra_splits: [{name}]")
             if isinstance(frac, bool) or not isinstance(frac, (int, float)) or frac < 0:
                 raise ValueError(f"splits.{name}: must be a fraction >= 0")
         if not math.isclose(sum(self.splits.values()), 1.0, abs_tol=1e-6):

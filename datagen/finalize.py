@@ -14,6 +14,7 @@ import numpy as np
 
 from funcbin import __version__
 from funcbin.datagen.config import (
+    SPLIT_NAMES,
     DatasetConfig,
     load_checked_part,
     part_file_label,
@@ -35,12 +36,13 @@ from funcbin.io import write_json, write_text
 log = logging.getLogger(__name__)
 
 
-SPLIT_ORDER = ("train", "val", "test")
+SPLIT_ORDER = SPLIT_NAMES
 
 
 def split_order(names) -> list[str]:
-    """train, val, test first, then any other split alphabetically: the order never depends on
-    how the config's mapping was written or read back (config.json's keys are sorted)."""
+    """train, val, test first, then any other split (``extra_splits``) alphabetically: the order
+    never depends on how the config's mapping was written or read back (config.json's keys are
+    sorted)."""
     return sorted(names, key=lambda s: (SPLIT_ORDER.index(s) if s in SPLIT_ORDER else len(SPLIT_ORDER), s))
 
 

@@ -11,10 +11,16 @@ A scene folder is written under a temporary name and renamed, so it is whole or
 absent; ``--resume`` skips whole folders. Each folder keeps its COCO records
 (``annotations.json``), so the COCO files are assembled from the folders alone
 (``finalize``): shards merged, resumed runs and straight runs give the same bytes.
+
+Shards may share one ``--out``: each writes only its own scenes, ``config.json`` is checked
+and written under the folder's lock, a second run of the same shard is refused while the
+first runs, and whichever shard finds every scene complete finalizes (under the lock).
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import logging
 import os
@@ -33,16 +39,23 @@ from funcbin.datagen.layout import (
     RUN_CONFIG,
     complete_scenes,
     config_dict,
+    scene_folders,
 )
 from funcbin.errors import UserError
 from funcbin.io import write_json
+from funcbin.outputs import exclusive
+from funcbin.procs import die_with_parent
 
 log = logging.getLogger(__name__)
 
 _WORKER: dict = {}  # a worker process's Generator and output folder
 
 
-def _worker_init(cfg: DatasetConfig, source: str, out_dir: str, log_level: int):
+def _worker_init(cfg: DatasetConfig, source: str, out_dir: str, log_level: int,
+                 parent_pid: int | None = None):
+    """A pool worker's (``parent_pid``: the run's) or the serial run's (None) set-up."""
+    if parent_pid is not None:
+        die_with_parent(parent_pid)  # first: a killed run must not leave workers writing scenes
     logging.getLogger().setLevel(log_level)
     _WORKER["gen"] = Generator(cfg, source)
     _WORKER["out"] = Path(out_dir)
@@ -94,51 +107,118 @@ def parse_shard(text: str | None) -> tuple[int, int]:
 
 
 def prepare_out(out_dir: Path, cfg: DatasetConfig, resume: bool, shard: tuple[int, int] = (0, 1)) -> None:
-    """Create ``out_dir`` (or check it belongs to this config when resuming).
+    """Create ``out_dir`` and its ``config.json``, or check it belongs to this config.
 
-    Leftover temporary scene folders of this shard's scenes (a killed run's) are removed;
-    other shards' are left alone, so shards may share one folder (all with --resume).
+    Without ``resume`` a folder of this config is refused when it already holds scenes of
+    this shard (a straight run: when it holds the dataset at all); other shards' scenes are
+    expected there, so shards may share one folder.
     """
     cfg_path = out_dir / RUN_CONFIG
-    if cfg_path.is_file():
-        old = json.loads(cfg_path.read_text(encoding="utf-8"))
-        if old != config_dict(cfg):
-            raise UserError(f"{out_dir}: holds a dataset of another config; use a new --out "
-                            "(or delete the folder)")
-        if not resume:
-            raise UserError(f"{out_dir}: already holds a dataset; pass --resume to finish it or "
-                            "choose a new --out")
-    elif out_dir.exists() and any(out_dir.iterdir()):
-        raise UserError(f"{out_dir}: exists and is not a funcbin dataset folder; choose a new --out")
+    with _folder_lock(out_dir):
+        if cfg_path.is_file():
+            if not _same_config(cfg_path, cfg):
+                raise UserError(f"{out_dir}: holds a dataset of another config; use a new --out "
+                                "(or delete the folder)")
+            k, n = shard
+            mine = [i for i in scene_folders(out_dir) if i % n == k]
+            if not resume and (n == 1 or mine):
+                what = "a dataset" if n == 1 else f"scenes of shard {k}/{n} ({len(mine)})"
+                raise UserError(f"{out_dir}: already holds {what}; pass --resume to finish it or "
+                                "choose a new --out")
+        elif any(out_dir.iterdir()):
+            raise UserError(f"{out_dir}: exists and is not a funcbin dataset folder; choose a new --out")
+        write_json(cfg_path, config_dict(cfg))
+        (out_dir / "scenes").mkdir(exist_ok=True)
+
+
+def _same_config(cfg_path: Path, cfg: DatasetConfig) -> bool:
+    """Whether the folder's config.json is ``cfg`` (keys added since it was written count as
+    their defaults)."""
+    from funcbin.config import from_dict
+
+    try:
+        old = from_dict(DatasetConfig, json.loads(cfg_path.read_text(encoding="utf-8")), str(cfg_path))
+    except (UserError, ValueError):
+        return False
+    return config_dict(old) == config_dict(cfg)
+
+
+@contextlib.contextmanager
+def _folder_lock(out_dir: Path):
+    """Hold ``out_dir``'s lock (made if missing), waiting for it: shards starting or
+    finishing together into one folder take turns at config.json and finalize."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    write_json(cfg_path, config_dict(cfg))
-    scenes = out_dir / "scenes"
-    scenes.mkdir(exist_ok=True)
+    fd = os.open(out_dir, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def _shard_lock(out_dir: Path, shard: tuple[int, int]):
+    """Refuse a second run of this shard into ``out_dir`` while one runs (it would remove
+    the first's temporary folders and write the same scenes); held for the whole run."""
     k, n = shard
-    for p in scenes.iterdir():
+    d = out_dir / f".running-shard-{k}-of-{n}"
+    with contextlib.ExitStack() as stack:
+        try:
+            stack.enter_context(exclusive(d, "--out"))
+        except UserError:
+            raise UserError(f"--out {out_dir}: another run is generating shard {k}/{n} into it; wait "
+                            "for it to finish (or stop it, then --resume)") from None
+        try:
+            yield
+        finally:
+            stack.close()
+            with contextlib.suppress(OSError):
+                d.rmdir()  # a killed run's (exclusive removes only a folder it made)
+
+
+def _remove_leftovers(out_dir: Path, shard: tuple[int, int]) -> None:
+    """Remove the temporary scene folders of this shard's scenes (a killed run's); other
+    shards' are theirs."""
+    k, n = shard
+    for p in (out_dir / "scenes").iterdir():
         parts = p.name.split("-")
         if p.name.startswith(".tmp-") and len(parts) >= 3 and parts[1].isdigit() and int(parts[1]) % n == k:
-            shutil.rmtree(p, ignore_errors=True)  # a killed run's unfinished scene
+            shutil.rmtree(p, ignore_errors=True)
 
 
 def generate(cfg: DatasetConfig, out_dir: str | Path, workers: int = 1, shard: tuple[int, int] = (0, 1),
              resume: bool = False, source: str = "config", progress: bool = True) -> dict:
     """Generate the scenes of ``shard`` into ``out_dir``; finalize when all are there.
 
-    Returns a summary: scenes written, frames, redraws by reason, timings, whether the
-    dataset was finalized.
+    Returns a summary: scenes written, this shard's scenes already there (skipped), frames,
+    redraws by reason, timings, whether the dataset was finalized.
     """
-    from tqdm import tqdm
-
     out_dir = Path(out_dir)
     k, n = shard
     prepare_out(out_dir, cfg, resume, shard)
-    done = complete_scenes(out_dir)
-    todo = [i for i in range(cfg.scenes) if i % n == k and i not in done]
-    # decompositions once, before the workers start (they find them in the cache)
-    prepare_collision_objs(cfg, source)
-    summary = {"written": 0, "frames": 0, "redraws": Counter(), "times": Counter(), "skipped": len(done),
-               "rss_mb": {}}
+    with _shard_lock(out_dir, shard):
+        _remove_leftovers(out_dir, shard)
+        mine = [i for i in range(cfg.scenes) if i % n == k]
+        done = complete_scenes(out_dir)
+        todo = [i for i in mine if i not in done]
+        # decompositions once, before the workers start (they find them in the cache)
+        prepare_collision_objs(cfg, source)
+        summary = _run_scenes(cfg, source, out_dir, todo, workers, progress)
+        summary["skipped"] = len(mine) - len(todo)
+    summary["finalized"] = False
+    with _folder_lock(out_dir):  # shards finishing together take turns (same bytes either way)
+        if complete_scenes(out_dir) >= set(range(cfg.scenes)):
+            finalize(out_dir, cfg)
+            summary["finalized"] = True
+    return summary
+
+
+def _run_scenes(cfg: DatasetConfig, source: str, out_dir: Path, todo: list[int], workers: int,
+                progress: bool) -> dict:
+    """Generate and write scenes ``todo`` (serially, or in a pool of ``workers``)."""
+    from tqdm import tqdm
+
+    summary = {"written": 0, "frames": 0, "redraws": Counter(), "times": Counter(), "rss_mb": {}}
     t0 = time.perf_counter()
     bar = tqdm(total=len(todo), unit="scene", disable=not progress or not todo, desc="dataset")
 
@@ -166,17 +246,13 @@ def generate(cfg: DatasetConfig, out_dir: str | Path, workers: int = 1, shard: t
 
             ctx = mp.get_context("spawn")
             with ctx.Pool(workers, initializer=_worker_init,
-                          initargs=(cfg, source, str(out_dir), logging.getLogger().level),
+                          initargs=(cfg, source, str(out_dir), logging.getLogger().level, os.getpid()),
                           maxtasksperchild=None) as pool:
                 for res in pool.imap_unordered(_worker_scene, todo, chunksize=1):
                     take(res)
     finally:
         bar.close()
     summary["elapsed_s"] = time.perf_counter() - t0
-    summary["finalized"] = False
-    if complete_scenes(out_dir) >= set(range(cfg.scenes)):
-        finalize(out_dir, cfg)
-        summary["finalized"] = True
     return summary
 
 

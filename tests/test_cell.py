@@ -83,9 +83,13 @@ def test_dataset_cli_renders_for_the_cells_camera(cell, tmp_path, capsys):
     # an unknown key is one line and exit 2 before anything is written
     bad = tmp_path / "bad.yaml"
     bad.write_text("lens: wide\n")
-    assert main(["dataset", "--cell", str(bad), "--scenes", "0", "--out", str(tmp_path / "d")]) == 2
+    assert main(["dataset", "--cell", str(bad), "--scenes", "1", "--out", str(tmp_path / "d")]) == 2
     assert "unknown key lens" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
-    assert main(["dataset", "--cell", str(cell), "--scenes", "0", "--out", str(tmp_path / "d"), "--no-progress"]) == 0
+    one = tmp_path / "one.yaml"  # one frame of an empty bin: the cheapest dataset (0 scenes is refused)
+    one.write_text("scenes: 1\nparts: [rod_A]\nparts_per_scene: [0, 0]\nviews_per_pile: 1\n"
+                   "picking_steps: 0\nsplits: {train: 1.0}\n")
+    assert main(["dataset", "--cell", str(cell), "--config", str(one), "--out", str(tmp_path / "d"),
+                 "--no-progress"]) == 0
     cfg = json.loads((tmp_path / "d" / "config.json").read_text())
     assert cfg["camera"]["fx"] == 600.0 and cfg["bin"]["inner_size_m"] == [0.5, 0.35]
