@@ -23,6 +23,8 @@ from funcbin.errors import UserError
 
 MAX_METRES = 20.0  # a float depth whose median is beyond this is millimetres, not metres
 ENCODINGS = ("auto", "eq1")
+MAX_SIDE_PX = 16384  # a camera file's width or height
+MAX_FRAME_PX = 4096 * 4096  # a camera's (and a frame's) pixels; depth cameras give far fewer
 
 
 def read_depth(path, encoding: str = "auto", scale_m: float = 0.001,
@@ -105,43 +107,115 @@ def depth_from_array(arr: np.ndarray, what: str, encoding: str = "auto", scale_m
     return d
 
 
-def _matrix(v, path, key) -> np.ndarray:
-    if isinstance(v, dict):  # {rows, cols, data}
+def _shown(v) -> str:
+    return repr(v[:40]) if isinstance(v, str) else str(v)[:40]
+
+
+def _matrix(v, path, key: str, n: int) -> np.ndarray:
+    """An n x n matrix: nested lists, n*n numbers, or OpenCV's ``{rows, cols, data}``."""
+    want = f"{n * n} numbers (a {n} x {n} matrix)"
+    if isinstance(v, dict):
+        if any(v.get(k, n) != n for k in ("rows", "cols")):
+            raise UserError(f"{path}: {key}: rows {v.get('rows')}, cols {v.get('cols')}; a {n} x {n} "
+                            f"matrix has rows: {n}, cols: {n}")
         v = v.get("data")
-    a = np.asarray(v, dtype=np.float64) if v is not None else np.zeros(0)
-    if a.size != 9:
-        raise UserError(f"{path}: {key} must hold 9 numbers (a 3 x 3 matrix), got {a.size}")
-    return a.reshape(3, 3)
+    try:
+        a = np.asarray(v, dtype=np.float64) if v is not None and not isinstance(v, str | bool) else None
+    except (ValueError, TypeError):  # ragged rows, words among the numbers
+        a = None
+    if a is None or a.size != n * n or (a.ndim == 2 and a.shape != (n, n)) or a.ndim > 2:
+        got = f"{a.size} numbers" if a is not None else f"{_shown(v)}"
+        raise UserError(f"{path}: {key} must hold {want}, got {got}")
+    if not np.isfinite(a).all():
+        raise UserError(f"{path}: {key}: holds NaN or infinity; give the calibration's finite numbers")
+    return a.reshape(n, n)
+
+
+def _number(data: dict, path, key: str) -> float:
+    v = data[key]
+    try:
+        x = float(v) if not isinstance(v, bool) else float("nan")
+    except (ValueError, TypeError):
+        x = float("nan")
+    if not np.isfinite(x):
+        raise UserError(f"{path}: {key}: {_shown(v)} is not a finite number")
+    return x
+
+
+def _pixels(data: dict, path, keys: tuple[str, str]) -> int | None:
+    key = next((k for k in keys if data.get(k) is not None), None)
+    if key is None:
+        return None
+    v = data[key]
+    ok = isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+    if not (ok and float(v).is_integer() and 1 <= v <= MAX_SIDE_PX):
+        raise UserError(f"{path}: {key}: {_shown(v)} is not a whole number of pixels from 1 "
+                        f"to {MAX_SIDE_PX}")
+    return int(v)
+
+
+def _fs_value(node, path, key: str):
+    """A FileStorage node -> a list, a number or a string (None when absent)."""
+    import cv2
+
+    if node.empty() or node.isNone():
+        return None
+    if node.isMap():
+        try:
+            m = node.mat()
+        except (cv2.error, SystemError):
+            m = None
+        if m is None:
+            raise UserError(f"{path}: {key}: not a readable opencv-matrix (rows x cols must match the "
+                            "count of data, and data hold numbers only)")
+        return m.tolist()
+    if node.isSeq():
+        return [_fs_value(node.at(i), path, key) for i in range(node.size())]
+    if node.isString():
+        return node.string()
+    return int(node.real()) if node.isInt() else node.real()
+
+
+def _load_filestorage(path: Path) -> dict:
+    import re
+
+    import cv2
+
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as e:  # a parse error surfaces as SystemError from cv2.error
+        msg = str(e.__cause__ or e).strip()
+        at = re.search(r"\((\d+)\): (.*?)'?$", msg)  # '...file.yaml(9): Missing , between...'
+        why = f"line {at[1]}: {at[2]}" if at else msg.splitlines()[-1]
+        raise UserError(f"{path}: not a readable OpenCV FileStorage file ({why.strip()[:120]}); "
+                        "check the file is complete") from None
+    try:
+        out = {}
+        for key in ("camera_matrix", "K", "image_width", "image_height", "T_world_cam"):
+            v = _fs_value(fs.getNode(key), path, key)
+            if v is not None:
+                out[key] = v
+        return out
+    finally:
+        fs.release()
 
 
 def _load_mapping(path: Path) -> dict:
-    import cv2
-
     text = path.read_text(encoding="utf-8", errors="replace")
     if text.lstrip().startswith("%YAML") or '"opencv-matrix"' in text:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-        try:
-            out = {}
-            for key in ("camera_matrix", "K", "image_width", "image_height", "T_world_cam"):
-                node = fs.getNode(key)
-                if node.empty():
-                    continue
-                out[key] = node.mat().tolist() if node.isMap() or node.isSeq() else node.real()
-            return out
-        finally:
-            fs.release()
+        return _load_filestorage(path)
     if path.suffix.lower() == ".json":
         try:
             data = json.loads(text)
-        except ValueError as e:
-            raise UserError(f"{path}: not valid JSON ({e})") from None
+        except (ValueError, RecursionError) as e:
+            raise UserError(f"{path}: not valid JSON ({str(e)[:120]})") from None
     else:
         import yaml
 
         try:
             data = yaml.safe_load(text)
-        except yaml.YAMLError as e:
-            raise UserError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+        except (yaml.YAMLError, RecursionError) as e:
+            raise UserError(f"{path}: not valid YAML ({str(e).splitlines()[0][:120]})") from None
     if not isinstance(data, dict):
         raise UserError(f"{path}: a camera file is a mapping of keys")
     return data
@@ -157,29 +231,42 @@ def read_camera(path) -> dict:
 
 
 def camera_from_mapping(data: dict, path) -> dict:
-    """``read_camera``'s result from an already-read mapping; ``path`` names it in errors."""
+    """``read_camera``'s result from an already-read mapping; ``path`` names it in errors.
+    Each bad value is a ``UserError`` naming ``path`` and the key."""
     if "camera_matrix" in data or "K" in data or "k" in data:
         key = next(k for k in ("camera_matrix", "K", "k") if k in data)
-        K = _matrix(data[key], path, key)
+        K = _matrix(data[key], path, key, 3)
     elif all(k in data for k in ("fx", "fy", "cx", "cy")):
-        K = np.array([[data["fx"], 0.0, data["cx"]], [0.0, data["fy"], data["cy"]], [0.0, 0.0, 1.0]], float)
+        key = "fx, fy"
+        fx, fy, cx, cy = (_number(data, path, k) for k in ("fx", "fy", "cx", "cy"))
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], float)
     else:
         raise UserError(f"{path}: no intrinsics; give camera_matrix (ROS/OpenCV calibration), k "
                         "(CameraInfo) or fx, fy, cx, cy")
-    if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0):
-        raise UserError(f"{path}: fx and fy must be positive numbers")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise UserError(f"{path}: {key}: fx and fy must be positive numbers")
+    if not np.allclose(K[2], [0, 0, 1], atol=1e-6):
+        raise UserError(f"{path}: {key}: the last row of a camera matrix is 0 0 1, not {K[2].tolist()}")
     K = K.copy()
     K[0, 2] += 0.5  # OpenCV/ROS pixel centres at integers -> funcbin's at +0.5
     K[1, 2] += 0.5
-    w = data.get("image_width", data.get("width"))
-    h = data.get("image_height", data.get("height"))
+    w = _pixels(data, path, ("image_width", "width"))
+    h = _pixels(data, path, ("image_height", "height"))
+    if (w is None) != (h is None):
+        raise UserError(f"{path}: {'height' if h is None else 'width'}: missing; give both the width "
+                        "and the height, or neither")
+    if w is not None and w * h > MAX_FRAME_PX:
+        raise UserError(f"{path}: width, height: {w} x {h} is over {MAX_FRAME_PX:,} pixels; give the "
+                        "depth camera's own size")
     T = data.get("T_world_cam")
     if T is not None:
-        T = np.asarray(T, dtype=np.float64)
-        if T.shape != (4, 4) or not np.allclose(T[3], [0, 0, 0, 1]):
-            raise UserError(f"{path}: T_world_cam must be a 4 x 4 rigid transform (last row 0 0 0 1)")
-    return {"K": K, "width": None if w is None else int(w), "height": None if h is None else int(h),
-            "T_world_cam": T}
+        T = _matrix(T, path, "T_world_cam", 4)
+        R = T[:3, :3]
+        if not (np.allclose(T[3], [0, 0, 0, 1]) and np.allclose(R.T @ R, np.eye(3), atol=1e-2)
+                and np.linalg.det(R) > 0):
+            raise UserError(f"{path}: T_world_cam must be a 4 x 4 rigid transform (a rotation, a "
+                            "translation in metres, last row 0 0 0 1)")
+    return {"K": K, "width": w, "height": h, "T_world_cam": T}
 
 
 def check_frame(depth_m: np.ndarray, camera: dict, what: str = "depth") -> None:
