@@ -3,7 +3,8 @@
 ``OUT/progress/jobs.jsonl``: a first line with the run's signature (resolved config,
 mask source, dataset), then one line a finished pile ``{"rod", "trial", "rows"}``;
 ``OUT/progress/<rod>-<trial>.npz`` holds a pictured pile's images. ``--resume`` reads
-them back (same signature only) and runs the piles that are missing.
+them back (same signature only) and runs the piles that are missing; without it, a folder
+holding finished piles is refused (as ``funcbin dataset`` refuses a dataset folder).
 """
 
 from __future__ import annotations
@@ -25,40 +26,89 @@ class Progress:
         self.resume = resume
 
     def load(self, jobs: list) -> dict:
-        """Finished piles of a resumed run: job -> (rows, images); {} for a fresh run."""
+        """Finished piles of a resumed run: job -> (rows, images); {} for a fresh run, which
+        refuses a folder holding finished piles (nothing in it touched) and otherwise clears
+        the files a killed run left in progress/."""
+        if self.dir.exists() and not self.dir.is_dir():
+            raise UserError(f"{self.dir}: is a file, not a trials progress folder; "
+                            "choose another --out")
+        if self.file.exists() and not self.file.is_file():
+            raise UserError(f"{self.file}: is not a file; choose another --out")
         if not self.resume:
+            self._refuse_overwrite()
             if self.dir.is_dir():
                 for f in self.dir.iterdir():
-                    f.unlink()
+                    if not f.is_dir():
+                        f.unlink()
             return {}
         if not self.file.is_file():
-            raise UserError(f"--resume: {self.file} not found; drop --resume to start the trials afresh")
-        lines = self.file.read_text(encoding="utf-8").splitlines()
-        try:
-            head = json.loads(lines[0])
-        except (IndexError, ValueError):
-            raise UserError(f"{self.file}: unreadable; drop --resume to start afresh") from None
+            raise UserError(f"--resume: {self.file} not found; drop --resume to start the "
+                            "trials afresh")
+        head, records = self._read()
+        if head is None:
+            raise UserError(f"{self.file}: unreadable; drop --resume to start afresh")
         if head != {"signature": self.signature}:
             raise UserError(f"{self.file}: these trials were run with another config, source or "
                             "dataset; resume with the same ones, or drop --resume")
         by_key = {(j.rod, j.trial): j for j in jobs}
         done = {}
-        for line in lines[1:]:
-            try:
-                rec = json.loads(line)
-            except ValueError:
-                break  # the last line of a killed run may be cut: that pile runs again
+        for rec in records:
             job = by_key.get((rec["rod"], rec["trial"]))
             if job is not None:
                 done[job] = (rec["rows"], self._images(job))
         return done
 
+    def _refuse_overwrite(self) -> None:
+        """A run without --resume must not wipe finished piles nor write over another
+        command's outputs: refuse a folder whose progress file holds any (one with no pile
+        yet, or an unreadable first line, has nothing to lose), or that holds anything
+        but a trials run."""
+        out = self.dir.parent
+        if not self.file.is_file():
+            if out.is_dir() and any(out.iterdir()):  # a dataset's, a training run's, a home folder
+                raise UserError(f"{out}: exists and holds no trials run (no progress/jobs.jsonl); "
+                                "choose another --out (or empty the folder)")
+            return
+        head, records = self._read()
+        if head is None or not records:
+            return
+        n = len(records)
+        piles = f"{n} finished pile" + "s" * (n != 1)
+        if head != {"signature": self.signature}:
+            raise UserError(f"{out}: holds {piles} of trials with another config, "
+                            "source or dataset; choose another --out (or delete the folder)")
+        raise UserError(f"{out}: already holds {piles} of these trials; pass --resume "
+                        "to continue, or another --out to start afresh")
+
+    def _read(self) -> tuple[dict | None, list[dict]]:
+        """(first line, finished-pile records) of the progress file; the first line None when
+        it is unreadable. A cut or malformed line (a killed run's last) is skipped: that pile
+        runs again."""
+        lines = self.file.read_text(encoding="utf-8", errors="replace").splitlines()
+        try:
+            head = json.loads(lines[0])
+        except (IndexError, ValueError):
+            return None, []
+        records = []
+        for line in lines[1:]:
+            try:
+                rec = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(rec, dict) and {"rod", "trial", "rows"} <= rec.keys():
+                records.append(rec)
+        return head, records
+
     def start(self) -> None:
-        """Begin the file (a fresh run) so each finished pile can be appended."""
-        if not (self.resume and self.file.is_file()):
-            self.dir.mkdir(parents=True, exist_ok=True)
-            atomic_write(self.file, lambda p: p.write_text(
-                json.dumps({"signature": self.signature}) + "\n", encoding="utf-8"))
+        """Begin the file so each finished pile can be appended: the first line (a fresh run),
+        or the lines ``load`` read back (a resumed one: a killed run's cut last line is dropped,
+        so the next pile's line does not run on from it)."""
+        lines = [json.dumps({"signature": self.signature})]
+        if self.resume and self.file.is_file():
+            lines += [json.dumps(r) for r in self._read()[1]]
+        self.dir.mkdir(parents=True, exist_ok=True)
+        atomic_write(self.file, lambda p: p.write_text("".join(x + "\n" for x in lines),
+                                                       encoding="utf-8"))
 
     def add(self, job, rows: list[dict], images: dict) -> tuple[list[dict], dict]:
         """Append a finished pile; returns its rows as a resumed run reads them back, so a
