@@ -2,7 +2,9 @@
 
 Top-level keys: ``seed``, ``trials_per_rod``, ``rods``, ``methods``, ``estimator``
 (path of an estimator YAML or null for its defaults), ``pile``, ``camera``, ``trial``
-(physics and motion, :class:`assembly.trial.TrialConfig`), ``snapshots``, ``workers``.
+(physics and motion, :class:`assembly.trial.TrialConfig`), ``snapshots``, ``workers``,
+``retries``, ``second_look``. The dataclass defaults are configs/trials/default.yaml's
+(tests/test_stage_defaults.py holds them equal): a key a YAML leaves out means the shipped run.
 """
 
 from __future__ import annotations
@@ -87,11 +89,11 @@ class TrialsConfig:
     # still in the bin (protective stop or blocked approach, fingers closed on nothing, a
     # lift the wrist weighs as more than the part): it backs out, re-images the pile and
     # takes the best candidate it has not tried
-    retries: int = 0
+    retries: int = 2
     # once the part is lifted clear, the fixed camera images it in the grip and the method
     # measures A again (assembly.trial.run_trial's look): A carried as measured, not as
     # predicted from the image before the grasp
-    second_look: bool = False
+    second_look: bool = True
 
     def __post_init__(self):
         if self.trials_per_rod < 1:

@@ -135,7 +135,7 @@ def test_trials_on_dataset_frames(tiny_dataset, tmp_path):
 
     cfg = tmp_path / "d.yaml"
     cfg.write_text(f"trials_per_rod: 1\nrods: [rod_B]\nmethods: [fc]\nworkers: 1\nsnapshots: 0\n"
-                   f"cache_dir: {tmp_path / 'hulls'}\n")
+                   f"retries: 0\nsecond_look: false\ncache_dir: {tmp_path / 'hulls'}\n")
     out = trials(cfg, out=tmp_path / "o", dataset=tiny_dataset)
     (row,) = out["rows"]
     scenes = {json.loads(p.read_text())["scene"]: json.loads(p.read_text())["part"]

@@ -25,6 +25,8 @@ graspability:             # Domae et al. 2014
   min_contact_fraction: 0.1
   across_long_axis: true  # jaws across the region's long axis (top-face PCA); the orientations only as fallback
   min_elongation: 2.0     # in-plane variance ratio below which a region has no long axis
+  toward_action: true     # a region with no long axis of its own (a lug's face, a bolt's head) takes the line to its action point
+  border: blocked         # outside the image: blocked (no finger reaches out of the picture) | free
 depth_u8:                 # eq. 1 range for depth given as 8-bit images
   p_min_m: 0.5
   p_max_m: 1.5
@@ -36,6 +38,7 @@ approach_inlier_m: 0.002  # top-face inliers of the RANSAC plane giving G's appr
 approach: face           # G's approach: face (the grasped face's normal) or view (the camera's optical axis: round heads)
 same_object_fraction: 0.5 # object_recog: share of a region inside one object mask
 max_pair_gap_m: 0.002     # no pair where the grasping region is farther (3D, beyond 1.5 px) from the hole's ring: a bar lying over a neighbour's ring; null = eq. 2 alone
+grasp_split_step_m: null  # a grasping mask is cut where depth steps more than this between neighbours (a model's mask over two crossing bars); null = masks whole
 max_tilt_deg: 60.0        # action regions seen more obliquely (normal vs view ray) are left out
 action_from_masks: false  # true: hole masks where no ring encloses a hole (a model filling it in) become action regions
 open_ring_fallback: true  # without action_from_masks: such holes (a ring occluded across) still give candidates, after every closed-ring one
@@ -49,4 +52,5 @@ path_check: true        # 3D check of the open gripper's path (pre-grasp -> gras
 path_margin_m: 0.004    # a gripper point this far behind the observed surface is inside matter
 pre_grasp_m: 0.06       # the approach starts this far back from the grasp pose
 path_retries: 0         # a blocked grasp: this many more Graspability peaks on the rest of its region (measured: no gain, see docs)
+reorient_deg: [10.0, 20.0, 30.0]  # a blocked grasp: its approach tilted about the jaw axis by these angles (each way, smallest first); [] = off
 bin_inner_box_m: null   # the bin's inner volume, world frame [[x0, y0, z0], [x1, y1, z1]] (cell geometry); null = no bin check
