@@ -303,7 +303,7 @@ def family_from_dict(d: dict, where: str, function_names: tuple[str, ...],
                     "docs/labels.md)")
     unknown = sorted(str(k) for k in d if k not in KEYS)
     if unknown:
-        raise _fail(where, unknown[0], f"unknown key; a family file has {', '.join(KEYS)}")
+        raise UserError(f"{where}: unknown key {unknown[0]!r}; a family file has {', '.join(KEYS)}")
     name = d.get("name")
     if not isinstance(name, str) or not name.isidentifier():
         raise _fail(where, "name", f"must be a word (letters, digits, _), got {_show(name)}")

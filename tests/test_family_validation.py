@@ -50,7 +50,7 @@ CASES = [
     ("connecting_rod", _set("name", "rod2"), "name"),
     ("connecting_rod", _set("name", "my rod"), "name"),
     ("connecting_rod", _set("format", "funcbin-family/2"), "format"),
-    ("connecting_rod", _set("hole_count", 2), "hole_count"),
+    ("connecting_rod", _set("hole_count", 2), "unknown key 'hole_count'"),
     ("connecting_rod", _set("directions_agree.0.2", "fifteen"), "directions_agree[0][2]"),
     ("connecting_rod", _set("directions_agree.0.2", math.nan), "directions_agree[0][2]"),
     ("connecting_rod", _set("directions_agree.1.2", math.inf), "directions_agree[1][2]"),
@@ -117,15 +117,16 @@ def test_a_mistake_in_a_family_file_is_one_line_naming_file_and_key(tmp_path, ca
     with pytest.raises(UserError) as e:
         read_family(p, FUNCTIONS)
     msg = str(e.value)
-    assert msg.startswith(f"{p}: {key}: "), msg
+    assert msg.startswith((f"{p}: {key}: ", f"{p}: {key}; ")), msg
     assert "\n" not in msg and len(msg) > len(f"{p}: {key}: ") + 10, msg
 
 
 def test_a_key_given_twice_is_refused_not_silently_the_last(tmp_path):
     text = (BUILTIN_DIR / "plate.yaml").read_text()
     p = tmp_path / "plate.family.yaml"
-    p.write_text(text.replace("  grasping: [1, null]\n", "  grasping: [1, null]\n  grasping: [0, 0]\n"))
-    with pytest.raises(UserError, match=r"plate\.family\.yaml: counts\.grasping: given twice \(line"):
+    twice = "  grasping: [1, null]\n  grasping: [0, 0]\n"
+    p.write_text(text.replace("  grasping: [1, null]\n", twice))
+    with pytest.raises(UserError, match=r"family\.yaml: counts\.grasping: given twice \(line 9\)"):
         read_family(p, FUNCTIONS)
 
 
