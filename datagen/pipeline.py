@@ -121,10 +121,12 @@ def prepare_out(out_dir: Path, cfg: DatasetConfig, resume: bool, shard: tuple[in
                                 "(or delete the folder)")
             k, n = shard
             mine = [i for i in scene_folders(out_dir) if i % n == k]
-            if not resume and (n == 1 or mine):
-                what = "a dataset" if n == 1 else f"scenes of shard {k}/{n} ({len(mine)})"
-                raise UserError(f"{out_dir}: already holds {what}; pass --resume to finish it or "
-                                "choose a new --out")
+            if not resume and n == 1:
+                raise UserError(f"{out_dir}: already holds a dataset; pass --resume to finish "
+                                "it or choose a new --out")
+            if not resume and mine:
+                raise UserError(f"{out_dir}: already holds {len(mine)} scenes of shard {k}/{n}; "
+                                "pass --resume to finish that shard or choose a new --out")
         elif any(out_dir.iterdir()):
             raise UserError(f"{out_dir}: exists and is not a funcbin dataset folder; choose a new --out")
         write_json(cfg_path, config_dict(cfg))
