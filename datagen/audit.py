@@ -64,7 +64,8 @@ def audit(dataset_dir: str | Path, progress: bool = True) -> dict:
     if not cfg_path.is_file() or not (root / "scenes").is_dir():
         raise UserError(f"{root}: not a funcbin dataset folder (no config.json or scenes/)")
     cfg = from_dict(DatasetConfig, json.loads(cfg_path.read_text(encoding="utf-8")), source=str(cfg_path))
-    damaged, missing = _integrity(root, cfg)
+    found = _integrity(root, cfg)
+    damaged, missing = found["damaged"], found["missing"]
     scene_ids = sorted(i for i in scene_folders(root) if i not in damaged)
     boxes = bin_boxes(cfg.bin.inner_size_m, cfg.bin.wall_height_m, cfg.bin.wall_thickness_m,
                       cfg.bin.floor_thickness_m)
@@ -118,31 +119,21 @@ def audit(dataset_dir: str | Path, progress: bool = True) -> dict:
         "pick_stops": dict(sorted(pick_stops.items())),
         "damaged_scenes": {str(i): why for i, why in sorted(damaged.items())},
         "missing_scenes": missing,
+        "coco_problems": found["coco"],
     }
-    report["ok"] = bool(below == 0 and outside_in == 0 and not damaged and not missing
+    report["ok"] = bool(below == 0 and outside_in == 0 and not damaged and not missing and not found["coco"]
                         and report["max_interpenetration_mm"] <= tol_p * 1000 + 1e-9)
     return report
 
 
-def _integrity(root: Path, cfg) -> tuple[dict[int, str], list[int]]:
-    """Damaged scene folders (id -> why) and the scenes the dataset should hold but does not:
-    those ``dataset.json`` lists in its splits (else the config's ``scenes``)."""
-    from funcbin.datagen.integrity import damage
-    from funcbin.datagen.layout import scene_folders
+def _integrity(root: Path, cfg) -> dict:
+    """``integrity.problems``: damaged scene folders, the scenes ``dataset.json`` lists in its
+    splits (else the config's ``scenes``) that are missing, and its splits' COCO files."""
+    from funcbin.datagen.integrity import problems
+    from funcbin.datagen.io import load_manifest
 
-    folders = scene_folders(root)
-    damaged = {i: why for i, p in folders.items() if (why := damage(p)) is not None}
-    man = root / "dataset.json"
-    if man.is_file():
-        try:
-            splits = json.loads(man.read_text(encoding="utf-8"))["splits"]
-            want = {int(i) for ids in splits.values() for i in ids}
-        except (ValueError, KeyError, TypeError):
-            raise UserError(f"{man}: not a readable dataset manifest; regenerate it with "
-                            "`funcbin dataset --resume`") from None
-    else:
-        want = set(range(cfg.scenes))
-    return damaged, sorted(want - set(folders))
+    man = load_manifest(root) if (root / "dataset.json").is_file() else None
+    return problems(root, man, cfg.scenes)
 
 
 def format_report(r: dict) -> str:
@@ -161,6 +152,7 @@ def format_report(r: dict) -> str:
         f"picking sequences cut short: {stops}",
         f"  damaged scenes: {_listing(r['damaged_scenes'])}; scenes missing: "
         f"{', '.join(map(str, r['missing_scenes'])) or 'none'}",
+        f"  COCO files: {'; '.join(f'{p}: {why}' for p, why in r['coco_problems'].items()) or 'ok'}",
         f"  {'OK' if r['ok'] else 'FAILED'}",
     ]
     return "\n".join(lines)

@@ -10,7 +10,9 @@
   joined to their outline by a zero-width cut), ``data.yaml``.
 - ``bop``: see :mod:`funcbin.datagen.export_bop`.
 
-Every export is written to a temporary folder beside ``out`` and renamed when complete.
+Every export is written to a temporary folder beside ``out`` and renamed when complete,
+and only from a whole dataset (``integrity.require_whole``: every scene's checksums and
+map sizes, every split's scenes and COCO files); anything wrong is a UserError naming it.
 """
 
 from __future__ import annotations
@@ -60,12 +62,12 @@ def _imwrite(path: Path, img: np.ndarray) -> None:
 
 
 def _splits(root: Path, man: dict) -> list[str]:
+    """Every split of the manifest (``integrity.require_whole`` has checked their files)."""
     from funcbin.datagen.finalize import split_order
 
-    have = [s for s in split_order(man.get("splits", {}))
-            if (root / "annotations" / f"functions_{s}.json").is_file()]
+    have = split_order(man.get("splits") or {})
     if not have:
-        raise UserError(f"{root}: no annotations/functions_<split>.json; finish the dataset with "
+        raise UserError(f"{root / 'dataset.json'}: lists no splits; finish the dataset with "
                         "`funcbin dataset ... --resume`")
     return have
 
@@ -131,6 +133,7 @@ def _format_readme(fmt: str, man: dict, counts: dict) -> str:
 
 def export(dataset: str | Path, fmt: str, out: str | Path, progress: bool = True) -> Path:
     """Write ``dataset`` as ``fmt`` (coco, yolo, bop) into the new folder ``out``."""
+    from funcbin.datagen.integrity import require_whole
     from funcbin.datagen.io import load_manifest
     from funcbin.io import dumps_json
 
@@ -140,6 +143,9 @@ def export(dataset: str | Path, fmt: str, out: str | Path, progress: bool = True
     man = load_manifest(root)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UserError(f"{out}: exists and is not empty; remove it or give another --out")
+    # what merge and audit check (checksums, sizes, each split's COCO files), before writing
+    require_whole(root, man)
+    _splits(root, man)
     tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)

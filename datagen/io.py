@@ -19,10 +19,14 @@ def _scene_json(path: str, mtime_ns: int) -> dict:
 
 
 def load_scene(dataset_dir: str | Path, scene: int) -> dict:
-    """The scene.json of ``scene`` (cached; do not modify the returned dict)."""
+    """The scene.json of ``scene`` (cached; do not modify the returned dict), its folder
+    checked against its checksums first (``integrity.check_scene``: once a process)."""
+    from funcbin.datagen.integrity import check_scene
+
     p = Path(dataset_dir) / "scenes" / f"{int(scene):06d}" / "scene.json"
     if not p.is_file():
         raise UserError(f"{p}: no such scene in the dataset; list {Path(dataset_dir) / 'scenes'}")
+    check_scene(p.parent)
     try:
         return _scene_json(str(p), p.stat().st_mtime_ns)
     except json.JSONDecodeError as e:
@@ -100,15 +104,28 @@ def annotation_file(dataset_dir: str | Path, task: str, split: str) -> Path:
     return path
 
 
-def read_coco(path: str | Path) -> dict:
-    """A COCO annotation file, checked for the fields funcbin reads (funcbin.coco.check)."""
+def read_coco(path: str | Path, check_scenes: bool = True) -> dict:
+    """A COCO annotation file, checked for the fields funcbin reads (funcbin.coco.check).
+
+    A dataset's own file (``DATASET/annotations/*.json``) has the scene folders its images
+    lie in checked against their checksums too (``integrity.check_scene``, once a process),
+    unless ``check_scenes`` is False (audit, which reports damage instead of refusing it).
+    """
     from funcbin import coco
 
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError) as e:
         raise UserError(f"{path}: not readable COCO JSON ({e}); regenerate the dataset") from None
-    return coco.check(data, path)
+    coco.check(data, path)
+    if check_scenes and Path(path).parent.name == "annotations":
+        from funcbin.datagen.integrity import check_scene
+
+        root = Path(path).parent.parent
+        rel = {Path(str(im["file_name"])).parent for im in data["images"]}
+        for d in sorted(r for r in rel if r.parent == Path("scenes")):
+            check_scene(root / d)
+    return data
 
 
 def read_split(dataset_dir: str | Path, task: str, split: str) -> dict:
@@ -138,11 +155,23 @@ def load_manifest(dataset_dir: str | Path) -> dict:
     return man
 
 
-def frames(dataset_dir: str | Path) -> list[tuple[int, int]]:
-    """Every (scene, frame) of a dataset folder, in order."""
+def frames(dataset_dir: str | Path, limit: int | None = None) -> list[tuple[int, int]]:
+    """Every (scene, frame) of a dataset folder, in order (the first ``limit``, reading only
+    the scenes they are in): the scenes its manifest's splits list (a UserError names one
+    that is missing), else the scene folders there are."""
     root = Path(dataset_dir) / "scenes"
+    splits = load_manifest(dataset_dir).get("splits") or {}
+    ids = sorted({int(i) for v in splits.values() for i in v})
+    if not splits:
+        ids = sorted(int(p.name) for p in root.iterdir() if p.is_dir() and p.name.isdigit())
+    for i in ids:
+        if not (root / f"{i:06d}").is_dir():
+            from funcbin.datagen.integrity import missing_error
+
+            raise missing_error(Path(dataset_dir), i)
     out = []
-    for d in sorted(p for p in root.iterdir() if p.is_dir() and p.name.isdigit()):
-        n = len(load_scene(dataset_dir, int(d.name)).get("frames", []))
-        out += [(int(d.name), f) for f in range(n)]
-    return out
+    for i in ids:
+        if limit is not None and len(out) >= limit:
+            break
+        out += [(i, f) for f in range(len(load_scene(dataset_dir, i).get("frames", [])))]
+    return out[:limit]

@@ -59,31 +59,57 @@ def write_previews(dataset_dir, out_dir, n: int) -> list[Path]:
     """Write overlays of the first ``n`` frames (by scene, then frame) of a dataset.
 
     dataset_dir : a dataset folder (dataset.json, scenes/); out_dir : where the PNGs go,
-    named ``{scene:06d}_f{frame:02d}.png``. Returns their paths.
+    named ``{scene:06d}_f{frame:02d}.png``. Returns their paths. All or nothing: the PNGs
+    are written into a temporary folder beside ``out_dir`` and moved in once all are made,
+    so a damaged or missing scene (a UserError naming it) leaves no preview behind.
     """
-    import cv2
+    import os
+    import shutil
 
-    from funcbin.datagen.io import frames, load_frame, load_manifest
-    from funcbin.io import write_bytes
+    from funcbin.datagen.io import frames, load_manifest
 
     dataset_dir, out_dir = Path(dataset_dir), Path(out_dir)
     if n < 1:
         raise UserError(f"preview: n must be at least 1, got {n}")
     if not (dataset_dir / "dataset.json").is_file() or not (dataset_dir / "scenes").is_dir():
-        raise UserError(f"{dataset_dir}: not a funcbin dataset (no dataset.json or scenes/); pass the folder `funcbin dataset` wrote")
+        raise UserError(f"{dataset_dir}: not a funcbin dataset (no dataset.json or scenes/); "
+                        "pass the folder `funcbin dataset` wrote")
     manifest = load_manifest(dataset_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UserError(f"{out_dir}: exists and is not a folder; give another --out")
+    chosen = frames(dataset_dir, n)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir.with_name(f".{out_dir.name}.partial-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        names = [_write_one(dataset_dir, manifest, scene, frame, tmp) for scene, frame in chosen]
+        if not out_dir.exists():
+            tmp.rename(out_dir)
+        else:
+            for name in names:
+                os.replace(tmp / name, out_dir / name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    log.info("wrote %d previews to %s", len(names), out_dir)
+    return [out_dir / name for name in names]
+
+
+def _write_one(dataset_dir: Path, manifest: dict, scene: int, frame: int, folder: Path) -> str:
+    """The overlay PNG of one frame, written into ``folder``; its file name."""
+    import cv2
+
+    from funcbin.datagen.io import load_frame
+
     enc = manifest.get("encoding", {})
-    palette = _palette(manifest)
-    paths = []
-    for scene, frame in frames(dataset_dir)[:n]:
-        maps = load_frame(dataset_dir, scene, frame)
-        d = np.asarray(maps["depth_m"])
-        p_min = enc.get("p_min_m", float(d[d > 0].min()) if (d > 0).any() else 0.0)
-        p_max = enc.get("p_max_m", float(d.max()) if (d > 0).any() else 1.0)
-        rgb = overlay(maps, palette, p_min, p_max)
-        ok, png = cv2.imencode(".png", rgb[..., ::-1])
-        if not ok:
-            raise RuntimeError("PNG encoding failed")
-        paths.append(write_bytes(out_dir / f"{scene:06d}_f{frame:02d}.png", png.tobytes()))
-    log.info("wrote %d previews to %s", len(paths), out_dir)
-    return paths
+    maps = load_frame(dataset_dir, scene, frame)
+    d = np.asarray(maps["depth_m"])
+    p_min = enc.get("p_min_m", float(d[d > 0].min()) if (d > 0).any() else 0.0)
+    p_max = enc.get("p_max_m", float(d.max()) if (d > 0).any() else 1.0)
+    rgb = overlay(maps, _palette(manifest), p_min, p_max)
+    ok, png = cv2.imencode(".png", rgb[..., ::-1])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    name = f"{scene:06d}_f{frame:02d}.png"
+    (folder / name).write_bytes(png.tobytes())
+    return name

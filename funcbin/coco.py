@@ -22,7 +22,28 @@ def check(data: dict, path) -> dict:
             if missing:
                 raise UserError(f"{path}: {what}[{i}] has no {missing[0]!r}; a COCO {what[:-1]} needs "
                                 f"{', '.join(keys)} (regenerate the dataset)")
+    _check_ids(data, path)
     return data
+
+
+def _check_ids(data: dict, path) -> None:
+    """What pycocotools' index assumes: ids unique, every annotation's image and category listed."""
+    ids = {}
+    for what in ("images", "annotations", "categories"):
+        recs = data[what]
+        if what == "categories" and any(not isinstance(c, dict) or "id" not in c for c in recs):
+            raise UserError(f"{path}: a category has no 'id'; regenerate the dataset")
+        try:
+            ids[what] = {r["id"] for r in recs}
+        except TypeError:
+            raise UserError(f"{path}: {what} ids must be numbers; regenerate the dataset") from None
+        if len(ids[what]) != len(recs):
+            raise UserError(f"{path}: {what} ids are not unique; regenerate the dataset")
+    for a in data["annotations"]:
+        for key, what in (("image_id", "images"), ("category_id", "categories")):
+            if a[key] not in ids[what]:
+                raise UserError(f"{path}: annotation {a['id']} has {key} {a[key]!r}, which is not "
+                                f"among its {what}; regenerate the dataset")
 
 
 def merge_joint(functions: dict, objects: dict, categories: list[dict], path) -> dict:
