@@ -78,6 +78,13 @@ def _show(v: object) -> str:
     return s if len(s) <= 60 else s[:57] + "..."
 
 
+def _given(d: dict, key: str, default: object) -> object:
+    """``d[key]``, or ``default`` where the file leaves it out or null (an empty text or a
+    list where a mapping belongs stays, to be refused by its check)."""
+    v = d.get(key)
+    return default if v is None else v
+
+
 def _is_number(x: object) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool)
 
@@ -115,7 +122,7 @@ def _functions(d: dict, where: str, function_names: tuple[str, ...]) -> tuple[st
 
 
 def _classes(d: dict, where: str, fns: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
-    classes = d.get("classes") or {}
+    classes = _given(d, "classes", {})
     if not isinstance(classes, dict):
         raise _fail(where, "classes", f"must map a function to a list of region classes, "
                     f"got {_show(classes)}")
@@ -135,7 +142,9 @@ def _classes(d: dict, where: str, fns: tuple[str, ...]) -> dict[str, tuple[str, 
 
 
 def _counts(d: dict, where: str, cats: list[str]) -> dict[str, tuple[int, int | None]]:
-    counts = d.get("counts") or {c: [0, None] for c in cats}
+    counts = _given(d, "counts", {})
+    if counts == {}:  # every category any number of times
+        counts = {c: [0, None] for c in cats}
     if not isinstance(counts, dict):
         raise _fail(where, "counts", f"must map a category to [min, max or null], "
                     f"got {_show(counts)}")
@@ -189,7 +198,7 @@ def _pair(x: object, key: str, where: str, fns: tuple[str, ...], width: int) -> 
 
 
 def _adjacent(d: dict, where: str, fns: tuple[str, ...]) -> tuple[tuple[str, str], ...]:
-    v = d.get("adjacent") or []
+    v = _given(d, "adjacent", [])
     if not isinstance(v, list):
         raise _fail(where, "adjacent", f"must be a list of [function, function], got {_show(v)}")
     out: list[tuple] = []
@@ -206,7 +215,7 @@ def _adjacent(d: dict, where: str, fns: tuple[str, ...]) -> tuple[tuple[str, str
 
 
 def _directions(d: dict, where: str, fns: tuple[str, ...]) -> tuple[tuple[str, str, float], ...]:
-    v = d.get("directions_agree") or []
+    v = _given(d, "directions_agree", [])
     if not isinstance(v, list):
         raise _fail(where, "directions_agree", f"must be a list of [function, function, "
                     f"degrees], got {_show(v)}")
@@ -225,7 +234,7 @@ def _directions(d: dict, where: str, fns: tuple[str, ...]) -> tuple[tuple[str, s
 
 
 def _region_names(d: dict, where: str, function_names: tuple, classes: dict) -> dict:
-    names = d.get("region_names") or {}
+    names = _given(d, "region_names", {})
     if not isinstance(names, dict):
         raise _fail(where, "region_names", f"must map a function (or hole) to a name pattern, "
                     f"got {_show(names)}")

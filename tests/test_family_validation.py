@@ -75,6 +75,8 @@ CASES = [
     ("connecting_rod", _append("adjacent", ["grasping", "grasping"]), "adjacent[1]"),
     ("connecting_rod", _append("adjacent", ["grasping", "action_assist"]), "adjacent[1]"),
     ("connecting_rod", _set("adjacent", "grasping"), "adjacent"),
+    ("connecting_rod", _set("counts", []), "counts"),
+    ("connecting_rod", _set("region_names", ""), "region_names"),
     ("connecting_rod", _set("counts.grasping", [-3, None]), "counts.grasping[0]"),
     ("connecting_rod", _set("counts.action_big_end", [2, 1]), "counts.action_big_end[1]"),
     ("connecting_rod", _set("counts.grasping", ["1", None]), "counts.grasping[0]"),
@@ -176,3 +178,10 @@ def test_parts_check_with_a_bad_family_file_exits_2_with_one_line(tmp_path, caps
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"{fam}: {key}: " in err[0], err
     assert taxonomy.FAMILIES == before  # nothing half-registered
+
+
+def test_a_family_file_that_is_not_text_is_one_line(tmp_path):
+    p = tmp_path / "tab.family.yaml"
+    p.write_bytes(b"\xff\xfeformat: funcbin-family/1\n")
+    with pytest.raises(UserError, match=r"tab\.family\.yaml: cannot be read as a UTF-8 text file"):
+        read_family(p, FUNCTIONS)
