@@ -67,6 +67,10 @@ def register(sub) -> None:
     v.add_argument("--host", default="127.0.0.1", help="interface (default 127.0.0.1: this machine only)")
     v.add_argument("--port", type=int, default=8000)
     v.add_argument("--max-upload-mb", type=float, default=32.0, help="largest frame accepted (MiB)")
+    v.add_argument("--read-timeout-s", type=float, default=10.0,
+                   help="a request's headers and body must arrive within this (default 10 s)")
+    v.add_argument("--token", help="shared secret /estimate wants as 'Authorization: Bearer TOKEN' "
+                   "(default: $FUNCBIN_SERVE_TOKEN; the environment keeps it out of ps)")
     v.set_defaults(func=_serve)
 
     e.set_defaults(func=_evaluate, outputs=[("out", "file")])
@@ -80,10 +84,8 @@ def _serve(args) -> int:
         raise UserError("serve: needs fastapi and uvicorn; pip install 'funcbin[serve]'") from None
     from funcbin.serve import serve
 
-    if args.max_upload_mb <= 0:
-        raise UserError("--max-upload-mb: must be > 0")
     serve(args.model, args.camera, args.objects_model, args.config, args.host, args.port, args.max_upload_mb,
-          cell=args.cell)
+          cell=args.cell, token=args.token, read_timeout_s=args.read_timeout_s)
     return 0
 
 

@@ -48,22 +48,107 @@ def read_depth(path, encoding: str = "auto", scale_m: float = 0.001,
 
 
 def read_depth_bytes(data: bytes, what: str = "upload", encoding: str = "auto", scale_m: float = 0.001,
-                     u8_range_m: tuple[float, float] | None = None) -> np.ndarray:
-    """The bytes of a depth file (PNG, TIFF or .npy, told by their signature) -> metres."""
+                     u8_range_m: tuple[float, float] | None = None,
+                     max_px: int = MAX_FRAME_PX) -> np.ndarray:
+    """The bytes of a depth file (PNG, TIFF or .npy, told by their signature) -> metres.
+
+    The size its header declares is checked before anything is decoded: more than ``max_px``
+    pixels (or 8 bytes a pixel) is refused, so a small compressed file cannot make the
+    decoder allocate a huge image."""
     import io
 
     import cv2
 
+    h, w, px_bytes = declared_size(data, what)
+    if h * w > max_px or h * w * px_bytes > 8 * max_px:
+        raise UserError(f"{what}: its header declares {w} x {h} px of {px_bytes} bytes, over the "
+                        f"limit of {max_px:,} px (the camera's width x height); send the camera's "
+                        "depth frame")
     if data[:6] == b"\x93NUMPY":
         try:
             arr = np.load(io.BytesIO(data), allow_pickle=False)
         except (ValueError, OSError) as e:
             raise UserError(f"{what}: not a readable .npy array ({e})") from None
     else:
-        arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+        arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
         if arr is None:
-            raise UserError(f"{what}: not a PNG, TIFF or .npy depth file")
+            raise UserError(f"{what}: not a PNG, TIFF or .npy depth file OpenCV can decode")
     return depth_from_array(arr, what, encoding, scale_m, u8_range_m)
+
+
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}  # IHDR colour type -> channels OpenCV decodes
+
+
+def declared_size(data: bytes, what: str = "upload") -> tuple[int, int, int]:
+    """``(height, width, bytes a pixel)`` that a PNG's IHDR, a TIFF's first IFD or a .npy
+    header declares, read without decoding. Anything else is a ``UserError``."""
+    import struct
+
+    if data[:6] == b"\x93NUMPY":
+        return _npy_size(data, what)
+    if data[:4] in (b"II+\0", b"MM\0+"):
+        raise UserError(f"{what}: a BigTIFF; save the depth frame as a classic TIFF or a 16-bit "
+                        "PNG")
+    try:
+        if data[:8] == b"\x89PNG\r\n\x1a\n":
+            if data[12:16] != b"IHDR":
+                raise struct.error
+            w, h, bits, colour = struct.unpack_from(">IIBB", data, 16)
+            if colour not in _PNG_CHANNELS or bits not in (1, 2, 4, 8, 16):
+                raise struct.error
+            return h, w, _PNG_CHANNELS[colour] * (2 if bits == 16 else 1)
+        if data[:4] in (b"II*\0", b"MM\0*"):
+            return _tiff_size(data, what, "<" if data[:2] == b"II" else ">")
+    except struct.error:
+        raise UserError(f"{what}: a PNG or TIFF whose header is cut short or broken") from None
+    raise UserError(f"{what}: not a PNG, TIFF or .npy depth file")
+
+
+def _tiff_size(data: bytes, what: str, order: str) -> tuple[int, int, int]:
+    import struct
+
+    def num(fmt: str, at: int) -> int:
+        return struct.unpack_from(order + fmt, data, at)[0]
+
+    ifd, tags = num("I", 4), {}
+    for i in range(num("H", ifd)):
+        at = ifd + 2 + 12 * i
+        tag, kind, count = num("H", at), num("H", at + 2), num("I", at + 4)
+        if tag in (256, 257, 258, 277, 322, 323):  # width, length, bits, samples, tile w, tile l
+            size = {3: 2, 4: 4}.get(kind)
+            if size is None or count < 1:
+                raise struct.error
+            value_at = at + 8 if size * count <= 4 else num("I", at + 8)  # inline or an offset
+            tags[tag] = num("H" if size == 2 else "I", value_at)
+    if 256 not in tags or 257 not in tags:
+        raise struct.error
+    w, h, samples, bits = tags[256], tags[257], tags.get(277, 1), tags.get(258, 1)
+    if not (1 <= samples <= 4 and 1 <= bits <= 64):
+        raise UserError(f"{what}: a TIFF of {samples} samples of {bits} bits; a depth frame has "
+                        "one sample of 16 or 32 bits")
+    if tags.get(322, 0) * tags.get(323, 0) > max(w * h, 256 * 256):
+        raise UserError(f"{what}: a TIFF whose tiles are larger than its image; save it in strips")
+    return h, w, samples * -(-bits // 8)
+
+
+def _npy_size(data: bytes, what: str) -> tuple[int, int, int]:
+    import io
+
+    fmt = np.lib.format
+    f = io.BytesIO(data)
+    try:
+        version = fmt.read_magic(f)
+        read = {(1, 0): fmt.read_array_header_1_0, (2, 0): fmt.read_array_header_2_0}.get(version)
+        if read is None:
+            raise ValueError(f"format version {version} (save with numpy.save)")
+        shape, _, dtype = read(f)
+    except (ValueError, OSError, SyntaxError) as e:
+        raise UserError(f"{what}: not a readable .npy array ({str(e)[:120]})") from None
+    if dtype.kind not in "biuf" or dtype.itemsize > 8:
+        raise UserError(f"{what}: pixel type {dtype} is no depth encoding funcbin reads")
+    if len(shape) not in (2, 3) or (len(shape) == 3 and not 1 <= shape[2] <= 4):
+        raise UserError(f"{what}: an array of shape {shape}; a depth frame is (H, W)")
+    return shape[0], shape[1], dtype.itemsize * (shape[2] if len(shape) == 3 else 1)
 
 
 def depth_from_array(arr: np.ndarray, what: str, encoding: str = "auto", scale_m: float = 0.001,
@@ -116,18 +201,20 @@ def _matrix(v, path, key: str, n: int) -> np.ndarray:
     want = f"{n * n} numbers (a {n} x {n} matrix)"
     if isinstance(v, dict):
         if any(v.get(k, n) != n for k in ("rows", "cols")):
-            raise UserError(f"{path}: {key}: rows {v.get('rows')}, cols {v.get('cols')}; a {n} x {n} "
-                            f"matrix has rows: {n}, cols: {n}")
+            raise UserError(f"{path}: {key}: rows {v.get('rows')}, cols {v.get('cols')}; a {n} x "
+                            f"{n} matrix has rows: {n}, cols: {n}")
         v = v.get("data")
     try:
-        a = np.asarray(v, dtype=np.float64) if v is not None and not isinstance(v, str | bool) else None
+        numbers = v is not None and not isinstance(v, str | bool)
+        a = np.asarray(v, dtype=np.float64) if numbers else None
     except (ValueError, TypeError):  # ragged rows, words among the numbers
         a = None
     if a is None or a.size != n * n or (a.ndim == 2 and a.shape != (n, n)) or a.ndim > 2:
         got = f"{a.size} numbers" if a is not None else f"{_shown(v)}"
         raise UserError(f"{path}: {key} must hold {want}, got {got}")
     if not np.isfinite(a).all():
-        raise UserError(f"{path}: {key}: holds NaN or infinity; give the calibration's finite numbers")
+        raise UserError(f"{path}: {key}: holds NaN or infinity; give the calibration's finite "
+                        "numbers")
     return a.reshape(n, n)
 
 
@@ -166,8 +253,8 @@ def _fs_value(node, path, key: str):
         except (cv2.error, SystemError):
             m = None
         if m is None:
-            raise UserError(f"{path}: {key}: not a readable opencv-matrix (rows x cols must match the "
-                            "count of data, and data hold numbers only)")
+            raise UserError(f"{path}: {key}: not a readable opencv-matrix (rows x cols must match "
+                            "the count of data, and data hold numbers only)")
         return m.tolist()
     if node.isSeq():
         return [_fs_value(node.at(i), path, key) for i in range(node.size())]
@@ -246,18 +333,19 @@ def camera_from_mapping(data: dict, path) -> dict:
     if not (K[0, 0] > 0 and K[1, 1] > 0):
         raise UserError(f"{path}: {key}: fx and fy must be positive numbers")
     if not np.allclose(K[2], [0, 0, 1], atol=1e-6):
-        raise UserError(f"{path}: {key}: the last row of a camera matrix is 0 0 1, not {K[2].tolist()}")
+        raise UserError(f"{path}: {key}: the last row of a camera matrix is 0 0 1, not "
+                        f"{K[2].tolist()}")
     K = K.copy()
     K[0, 2] += 0.5  # OpenCV/ROS pixel centres at integers -> funcbin's at +0.5
     K[1, 2] += 0.5
     w = _pixels(data, path, ("image_width", "width"))
     h = _pixels(data, path, ("image_height", "height"))
     if (w is None) != (h is None):
-        raise UserError(f"{path}: {'height' if h is None else 'width'}: missing; give both the width "
-                        "and the height, or neither")
+        raise UserError(f"{path}: {'height' if h is None else 'width'}: missing; give both the "
+                        "width and the height, or neither")
     if w is not None and w * h > MAX_FRAME_PX:
-        raise UserError(f"{path}: width, height: {w} x {h} is over {MAX_FRAME_PX:,} pixels; give the "
-                        "depth camera's own size")
+        raise UserError(f"{path}: width, height: {w} x {h} is over {MAX_FRAME_PX:,} pixels; give "
+                        "the depth camera's own size")
     T = data.get("T_world_cam")
     if T is not None:
         T = _matrix(T, path, "T_world_cam", 4)
