@@ -32,6 +32,7 @@ log = logging.getLogger(__name__)
 MAX_CONNECTIONS = 32  # open connections and requests; peak memory <= this x --max-upload-mb
 MAX_UPLOAD_MB = 1024.0
 TOKEN_ENV = "FUNCBIN_SERVE_TOKEN"
+_CLOSE = {"Connection": "close"}  # a refused body's unread rest must not be read as a request
 
 
 def make_app(estimator, camera: dict, max_bytes: int = 32 << 20, name: str = "funcbin",
@@ -39,13 +40,11 @@ def make_app(estimator, camera: dict, max_bytes: int = 32 << 20, name: str = "fu
     """A FastAPI app around ``estimator`` (``funcbin.Estimator``) and the cell's ``camera``
     (``funcbin.frame.read_camera``); ``token``: the shared secret /estimate wants, or None."""
     import asyncio
-    import contextlib
     import hmac
 
     from fastapi import FastAPI, HTTPException, Query, Request
     from fastapi.responses import JSONResponse
     from starlette.concurrency import run_in_threadpool
-    from starlette.requests import ClientDisconnect
 
     from funcbin import __version__
     from funcbin.frame import MAX_FRAME_PX, read_depth_bytes
@@ -57,7 +56,6 @@ def make_app(estimator, camera: dict, max_bytes: int = 32 << 20, name: str = "fu
     slots = asyncio.Semaphore(max_decodes)  # decoding and estimating; the rest wait here
     w, h = camera.get("width"), camera.get("height")
     max_px = w * h if w and h else MAX_FRAME_PX
-    close = {"Connection": "close"}  # a refused body's unread rest must not be read as a request
 
     @app.exception_handler(UserError)
     def _bad_frame(request, exc: UserError):
@@ -75,26 +73,7 @@ def make_app(estimator, camera: dict, max_bytes: int = 32 << 20, name: str = "fu
         if token and not (scheme.lower() == "bearer"
                           and hmac.compare_digest(got.strip().encode("latin-1"), token.encode())):
             raise HTTPException(401, "give the service's token: Authorization: Bearer <token>",
-                                headers={**close, "WWW-Authenticate": "Bearer"})
-
-    async def read_body(request: Request) -> bytes:
-        size = request.headers.get("content-length")
-        if size is not None and size.isdigit() and int(size) > max_bytes:
-            raise HTTPException(413, f"upload of {size} bytes is over the limit of {max_bytes}",
-                                headers=close)
-        chunks, total = [], 0
-        try:
-            async with contextlib.aclosing(request.stream()) as stream:
-                async for chunk in stream:  # chunked uploads too: stop at the limit, not at the end
-                    total += len(chunk)
-                    if total > max_bytes:
-                        raise HTTPException(413, f"upload over the limit of {max_bytes} bytes",
-                                            headers=close)
-                    chunks.append(chunk)
-        except ClientDisconnect:
-            raise HTTPException(408, "the upload ended before its last byte",
-                                headers=close) from None
-        return b"".join(chunks)
+                                headers={**_CLOSE, "WWW-Authenticate": "Bearer"})
 
     @app.post("/estimate")
     async def estimate(request: Request, top: int = Query(5, ge=1, le=100),
@@ -104,7 +83,7 @@ def make_app(estimator, camera: dict, max_bytes: int = 32 << 20, name: str = "fu
         """Body: the depth file's bytes. 8-bit eq. 1 frames need depth_encoding=eq1, p_min,
         p_max."""
         check_token(request)
-        data = await read_body(request)
+        data = await _read_body(request, max_bytes)
         rng = (p_min, p_max) if p_min is not None and p_max is not None else None
 
         def work():  # off the event loop: /health answers while a frame is estimated
@@ -117,6 +96,32 @@ def make_app(estimator, camera: dict, max_bytes: int = 32 << 20, name: str = "fu
             return await run_in_threadpool(work)
 
     return app
+
+
+async def _read_body(request, max_bytes: int) -> bytes:
+    """The body as it streams, refused (413) as soon as it passes ``max_bytes``: a chunked
+    upload declares no length, so the limit holds on what arrives, not on what is announced."""
+    import contextlib
+
+    from fastapi import HTTPException
+    from starlette.requests import ClientDisconnect
+
+    size = request.headers.get("content-length")
+    if size is not None and size.isdigit() and int(size) > max_bytes:
+        raise HTTPException(413, f"upload of {size} bytes is over the limit of {max_bytes}",
+                            headers=_CLOSE)
+    chunks, total = [], 0
+    try:
+        async with contextlib.aclosing(request.stream()) as stream:
+            async for chunk in stream:
+                total += len(chunk)
+                if total > max_bytes:
+                    raise HTTPException(413, f"upload over the limit of {max_bytes} bytes",
+                                        headers=_CLOSE)
+                chunks.append(chunk)
+    except ClientDisconnect:  # the client went, or the read deadline closed its connection
+        raise HTTPException(408, "the upload ended before its last byte", headers=_CLOSE) from None
+    return b"".join(chunks)
 
 
 def timed_protocol(read_timeout_s: float):

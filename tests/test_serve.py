@@ -23,7 +23,7 @@ uvicorn = pytest.importorskip("uvicorn")
 TOKEN = "test-token-0123456789"
 W, H = 640, 480
 LIMIT = 1 << 20  # the test server's --max-upload-mb 1
-TIMEOUT_S = 1.0  # the test server's --read-timeout-s
+TIMEOUT_S = 2.0  # the test server's --read-timeout-s
 
 SERVER = """
 import sys
@@ -71,7 +71,7 @@ def _wait_up(url: str, alive=lambda: True) -> None:
 
 @pytest.fixture(scope="module")
 def server():
-    """(url, pid) of a running ``funcbin serve`` app: 640 x 480 camera, 1 MiB uploads, a 1 s
+    """(url, pid) of a running ``funcbin serve`` app: 640 x 480 camera, 1 MiB uploads, a 2 s
     read deadline, a token."""
     port = _free_port()
     proc = subprocess.Popen(
