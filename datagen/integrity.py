@@ -10,7 +10,6 @@ scene a process, so a file edited after generation is refused, not trained on.
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import os
 from functools import lru_cache
@@ -67,9 +66,11 @@ def png_size(path: Path) -> tuple[int, int] | None:
 
 
 def _content_damage(scene_dir: Path) -> str | None:
+    from funcbin.datagen.io import json_cached  # the parse load_scene then reuses
+
+    p = scene_dir / "scene.json"
     try:
-        sj = json.loads((scene_dir / "scene.json").read_text(encoding="utf-8"))
-        frames = sj["frames"]
+        frames = json_cached(str(p), p.stat().st_mtime_ns)["frames"]
         if not isinstance(frames, list):
             raise TypeError
     except (OSError, ValueError, KeyError, TypeError):
@@ -122,14 +123,17 @@ def check_scene(scene_dir: str | Path) -> None:
     """Refuse a damaged scene folder of a dataset: a UserError naming the folder and the file.
 
     The files are hashed once a process for a folder whose files keep their sizes and
-    modification times (a later edit is checked again). A folder without ``files.sha256``
-    (written by hand, or before checksums) cannot be checked: one warning a dataset says so.
+    modification times (a later edit is checked again). A scene of a ``funcbin dataset``
+    folder (it has config.json) without ``files.sha256`` is damaged, as merge and --resume
+    say; in a folder written by hand it cannot be checked: one warning a dataset says so.
     """
     d = Path(scene_dir)
     if not d.is_dir():
         raise UserError(f"{d}: scene folder missing; regenerate it with `funcbin dataset ... --resume`")
     if not (d / CHECKSUMS).is_file():
         root = str(d.parent.parent)
+        if (d.parent.parent / "config.json").is_file():
+            raise damaged_error(d, damage(d))
         if root not in _unchecked:
             _unchecked.add(root)
             log.warning("%s: scene folders without %s (%s first): their files are read unchecked",

@@ -14,7 +14,8 @@ MAPS = ("instance", "function", "region", "hole")
 
 
 @lru_cache(maxsize=64)
-def _scene_json(path: str, mtime_ns: int) -> dict:
+def json_cached(path: str, mtime_ns: int) -> dict:
+    """A JSON file parsed once while its modification time stays (do not modify the result)."""
     return json.loads(Path(path).read_text(encoding="utf-8"))
 
 
@@ -28,7 +29,7 @@ def load_scene(dataset_dir: str | Path, scene: int) -> dict:
         raise UserError(f"{p}: no such scene in the dataset; list {Path(dataset_dir) / 'scenes'}")
     check_scene(p.parent)
     try:
-        return _scene_json(str(p), p.stat().st_mtime_ns)
+        return json_cached(str(p), p.stat().st_mtime_ns)
     except json.JSONDecodeError as e:
         raise UserError(f"{p}: not valid JSON ({e.msg}); regenerate the scene") from None
 

@@ -27,7 +27,8 @@ def check(data: dict, path) -> dict:
 
 
 def _check_ids(data: dict, path) -> None:
-    """What pycocotools' index assumes: ids unique, every annotation's image and category listed."""
+    """What pycocotools' index assumes: ids unique, every annotation's image listed (categories
+    are the readers' to check against the taxonomy, which names what is wrong better)."""
     ids = {}
     for what in ("images", "annotations", "categories"):
         recs = data[what]
@@ -40,10 +41,9 @@ def _check_ids(data: dict, path) -> None:
         if len(ids[what]) != len(recs):
             raise UserError(f"{path}: {what} ids are not unique; regenerate the dataset")
     for a in data["annotations"]:
-        for key, what in (("image_id", "images"), ("category_id", "categories")):
-            if a[key] not in ids[what]:
-                raise UserError(f"{path}: annotation {a['id']} has {key} {a[key]!r}, which is not "
-                                f"among its {what}; regenerate the dataset")
+        if a["image_id"] not in ids["images"]:
+            raise UserError(f"{path}: annotation {a['id']} has image_id {a['image_id']!r}, which is not "
+                            "among its images; regenerate the dataset")
 
 
 def merge_joint(functions: dict, objects: dict, categories: list[dict], path) -> dict:

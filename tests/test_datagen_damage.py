@@ -184,11 +184,14 @@ def test_a_scene_is_hashed_once_a_process_and_again_after_an_edit(ds, monkeypatc
     assert calls == ["000002", "000002"]
 
 
-def test_a_dataset_without_checksums_is_read_with_one_warning(ds, caplog):
+def test_a_dataset_without_checksums_is_refused_if_generated_else_read_with_one_warning(ds, caplog):
     from funcbin.datagen.io import load_frame, read_split
 
     for p in (ds / "scenes").glob("*/files.sha256"):
         p.unlink()
+    with pytest.raises(UserError, match="000000: scene damaged: no files.sha256"):
+        load_frame(ds, 0, 0)
+    (ds / "config.json").unlink()  # as a dataset written by hand (tests, other tools)
     with caplog.at_level("WARNING"):
         read_split(ds, "functions", "train")
         load_frame(ds, 0, 0)
