@@ -78,7 +78,9 @@ def load_part_body(
                                           physicsClientId=client_id)
         if shape_id < 0:
             raise RuntimeError(f"{collision_obj_path}: pybullet could not load the collision mesh")
-    T = np.eye(4) if T_world_part is None else np.asarray(T_world_part, dtype=np.float64)
+    from funcbin import jitter
+
+    T = jitter.pose(np.eye(4) if T_world_part is None else np.asarray(T_world_part, dtype=np.float64))
     kwargs = {}
     if com_m is not None:
         kwargs["baseInertialFramePosition"] = list(map(float, com_m))

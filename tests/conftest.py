@@ -5,12 +5,22 @@ def pytest_addoption(parser):
     parser.addoption("--runslow", action="store_true", default=False, help="run tests marked slow")
 
 
+# the modules whose tests run contact physics or train a network: their results differ between
+# CPUs of one kind, so `make test-jitter` runs them under FUNCBIN_SIM_JITTER (funcbin/jitter.py)
+PHYSICS = {"test_assembly", "test_assembly_motion", "test_assembly_trials", "test_datagen_sim",
+           "test_datagen_pipeline"}
+TRAINING = {"test_train", "test_objects_model", "test_family_file"}
+
+
 def pytest_collection_modifyitems(config, items):
-    if config.getoption("--runslow"):
-        return
     skip = pytest.mark.skip(reason="slow: run with --runslow")
     for item in items:
-        if "slow" in item.keywords:
+        module = item.module.__name__.rsplit(".", 1)[-1]
+        if module in PHYSICS:
+            item.add_marker(pytest.mark.physics)
+        if module in TRAINING:
+            item.add_marker(pytest.mark.training)
+        if "slow" in item.keywords and not config.getoption("--runslow"):
             item.add_marker(skip)
 
 

@@ -318,7 +318,11 @@ def _model_and_optimizer(cfg, num_classes: int, device, world: int, total_steps:
     scaler or None, amp on)."""
     import torch
 
-    model = build_model(cfg.model, num_classes).to(device)
+    from funcbin import jitter
+
+    model = build_model(cfg.model, num_classes)
+    jitter.weights(model)  # FUNCBIN_SIM_JITTER: another CPU's last bits, before any step
+    model = model.to(device)
     net = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
