@@ -339,11 +339,11 @@ def run_all(cfg: TrialsConfig, source: Source, jobs: list[Job], workers: int,
     """
     import os
 
-    from tqdm import tqdm
+    from funcbin.bars import progress_bar
 
     results = dict(done or {})
     todo = [j for j in jobs if j not in results]
-    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="trials", unit="pile")
+    bar = progress_bar(total=len(jobs), initial=len(jobs) - len(todo), desc="trials", unit="pile")
 
     def take(job, res):
         results[job] = on_result(job, *res) if on_result is not None else res

@@ -218,11 +218,11 @@ def generate(cfg: DatasetConfig, out_dir: str | Path, workers: int = 1, shard: t
 def _run_scenes(cfg: DatasetConfig, source: str, out_dir: Path, todo: list[int], workers: int,
                 progress: bool) -> dict:
     """Generate and write scenes ``todo`` (serially, or in a pool of ``workers``)."""
-    from tqdm import tqdm
+    from funcbin.bars import progress_bar
 
     summary = {"written": 0, "frames": 0, "redraws": Counter(), "times": Counter(), "rss_mb": {}}
     t0 = time.perf_counter()
-    bar = tqdm(total=len(todo), unit="scene", disable=not progress or not todo, desc="dataset")
+    bar = progress_bar(total=len(todo), unit="scene", disable=not progress or not todo, desc="dataset")
 
     def take(res: SceneResult):
         summary["written"] += 1

@@ -102,13 +102,12 @@ def run(source: MaskSource, frames: list[tuple[int, int]], cfg: EstimatorConfig,
         fail_fast: bool) -> dict:
     """Estimate ``frames`` into ``out_dir``; returns the summary. ``fail_fast``: a frame
     without an estimate is an error (one frame asked for), else it is recorded."""
-    from tqdm import tqdm
-
+    from funcbin.bars import progress_bar
     from funcbin.io import write_json
 
     out_dir = Path(out_dir)
     summary = {"method": cfg.method, "masks": source.kind, "frames": []}
-    for scene, frame in tqdm(frames, desc="estimate", unit="frame", disable=len(frames) < 2):
+    for scene, frame in progress_bar(frames, desc="estimate", unit="frame", disable=len(frames) < 2):
         fr, (est,) = estimate_frame(source, scene, frame, [cfg])
         if isinstance(est, str):
             if fail_fast:
@@ -129,13 +128,12 @@ def evaluate(source: MaskSource, frames: list[tuple[int, int]], cfg: EstimatorCo
     """Both methods on ``frames``: {"rows": {method: [...]}, "summary": {method: {...}}}."""
     from dataclasses import replace
 
-    from tqdm import tqdm
-
+    from funcbin.bars import progress_bar
     from funcbin.estimator import evaluate as ev
 
     cfgs = [replace(cfg, method="function"), replace(cfg, method="baseline")]
     rows: dict[str, list] = {c.method: [] for c in cfgs}
-    for scene, frame in tqdm(frames, desc="estimate-eval", unit="frame"):
+    for scene, frame in progress_bar(frames, desc="estimate-eval", unit="frame"):
         fr, ests = estimate_frame(source, scene, frame, cfgs)
         truth = ev.frame_truth(fr, source.dataset, cfg.action_classes)
         for c, est in zip(cfgs, ests, strict=True):

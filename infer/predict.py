@@ -5,8 +5,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from tqdm import tqdm
-
+from funcbin.bars import progress_bar
 from funcbin.errors import UserError
 
 log = logging.getLogger(__name__)
@@ -62,7 +61,7 @@ def predict_files(predictor, inputs: list[str | Path], out: str | Path, score_th
     results: list[dict] = []
     images: list[dict] = []
     taken: set[str] = set()
-    for rec in tqdm(recs, desc="predict", unit="img", disable=len(recs) < 3):
+    for rec in progress_bar(recs, desc="predict", unit="img", disable=len(recs) < 3):
         depth = read_depth(rec["path"])
         det = predictor(depth, score_threshold=score_threshold)
         results.extend(to_coco(det, rec["id"], predictor.mask_threshold))
@@ -109,7 +108,7 @@ def evaluate_split(predictor, dataset: str | Path, split: str = "test", score_th
         gt = dict(gt, images=images, annotations=[a for a in gt["annotations"] if a["image_id"] in ids])
     results: list[dict] = []
     batch = max(1, predictor.batch_size)
-    for i in tqdm(range(0, len(images), batch), desc=f"evaluate {split}", unit="batch"):
+    for i in progress_bar(range(0, len(images), batch), desc=f"evaluate {split}", unit="batch"):
         chunk = images[i : i + batch]
         depths = [check_size(read_depth(Path(dataset) / im["file_name"]), im, Path(dataset) / im["file_name"])
                   for im in chunk]

@@ -30,7 +30,8 @@ def train_one_epoch(model, optimizer, scheduler, loader, device, epoch: int, *, 
     wall time spent waiting for the next batch. Raises TrainingDiverged on a non-finite loss.
     """
     import torch
-    from tqdm import tqdm
+
+    from funcbin.bars import progress_bar
 
     model.train()
     weights = loss_weights or {}
@@ -39,7 +40,7 @@ def train_one_epoch(model, optimizer, scheduler, loader, device, epoch: int, *, 
     steps = images = 0
     wait = 0.0
     t0 = time.perf_counter()
-    bar = tqdm(total=len(loader), desc=f"epoch {epoch}", unit="step", disable=not show_progress, leave=False)
+    bar = progress_bar(total=len(loader), desc=f"epoch {epoch}", unit="step", disable=not show_progress, leave=False)
     it = iter(loader)
     while True:
         t_wait = time.perf_counter()
@@ -102,12 +103,13 @@ def predict(model, loader, device, show_progress: bool = False, mask_threshold: 
     pixels whose probability is at least ``mask_threshold``."""
     import torch
     from pycocotools import mask as mask_util
-    from tqdm import tqdm
+
+    from funcbin.bars import progress_bar
 
     model.eval()
     results: list[dict] = []
     with torch.inference_mode():
-        for imgs, targets in tqdm(loader, desc="eval", unit="step", disable=not show_progress, leave=False):
+        for imgs, targets in progress_bar(loader, desc="eval", unit="step", disable=not show_progress, leave=False):
             outs = model([im.to(device) for im in imgs])
             for out, t in zip(outs, targets, strict=True):
                 boxes = out["boxes"].cpu().numpy()
