@@ -5,15 +5,24 @@ CONFIG  ?= configs/datasets/default.yaml
 DATASET ?= data/default
 JOBS    ?= 2
 
-.PHONY: install dataset parts test lint train export parts-models trials trials-paper trials-parts bench bench-datagen bench-train bench-infer bench-estimator bench-serve clean
+.PHONY: install lock test-jitter dataset parts test lint train export parts-models trials trials-paper trials-parts bench bench-datagen bench-train bench-infer bench-estimator bench-serve clean
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml constraints.txt
+# requirements.lock: every package at the version CI used (`make lock` writes it anew from
+# the venv); constraints.txt: the torch builds on this machine's disk
+$(STAMP): pyproject.toml constraints.txt requirements.lock
 	test -x $(PY) || python3 -m venv .venv
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev]'
+	$(PY) -m pip install -q -c constraints.txt -c requirements.lock -e '.[dev]'
 	touch $(STAMP)
+
+# the CUDA wheels come with x86_64's torch build only: marked so, the lock installs elsewhere too
+lock: $(STAMP)
+	{ echo "# every dependency at the version CI used: written by make lock, read by make install"; \
+	  $(PY) -m pip freeze --exclude-editable | grep -v '^pip==' | \
+	  sed -E "/^(nvidia-|cuda-|triton|embreex)/s/$$/ ; platform_machine == 'x86_64'/"; } > requirements.lock.tmp
+	mv requirements.lock.tmp requirements.lock
 
 parts: $(STAMP)
 	.venv/bin/funcbin parts make --out labels/parts
@@ -24,6 +33,14 @@ dataset: $(STAMP)
 test: $(STAMP)
 	.venv/bin/ruff check .
 	$(PY) -m pytest -q tests
+
+# the physics and training tests under three perturbation seeds (funcbin/jitter.py): a test that
+# fails here asserts one chaotic outcome, which another CPU of this kind will not reproduce
+JITTER_SEEDS ?= 1 2 3
+test-jitter: $(STAMP)
+	for s in $(JITTER_SEEDS); do \
+	  echo "FUNCBIN_SIM_JITTER=$$s"; \
+	  FUNCBIN_SIM_JITTER=$$s $(PY) -m pytest -q -m "physics or training" tests || exit 1; done
 
 lint: $(STAMP)
 	.venv/bin/ruff check .

@@ -34,6 +34,22 @@ log = logging.getLogger(__name__)
 
 VERSION = 2  # bump when the decomposition output changes for the same inputs
 METHODS = ("auto", "regions", "coacd")
+# the libraries whose output the hulls are: another release may cut other hulls from the same
+# mesh, and the cache (under the home folder) is shared by every checkout and venv
+HULL_LIBRARIES = ("coacd", "trimesh", "numpy", "scipy")
+
+
+def library_versions() -> dict[str, str]:
+    """``{package: installed version}`` of HULL_LIBRARIES (read from metadata, not imported)."""
+    from importlib import metadata
+
+    out = {}
+    for name in HULL_LIBRARIES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out
 
 
 def collision_obj(
@@ -53,7 +69,7 @@ def collision_obj(
     if method not in METHODS:
         raise UserError(f"decomposition method {method!r}: unknown; use one of {', '.join(METHODS)}")
     params = {"method": method, "sectors": int(sectors), "coacd_threshold": float(coacd_threshold),
-              "max_excess": float(max_excess), "version": VERSION}
+              "max_excess": float(max_excess), "version": VERSION, "libraries": library_versions()}
     key = part_hash(part, params)
     from funcbin.paths import cache_dir as resolve_cache
 

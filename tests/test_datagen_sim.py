@@ -94,6 +94,17 @@ def test_collision_obj_is_cached_by_content(parts, cache):
     assert b != a and len(decompose.read_obj_hulls(b)) == 21
 
 
+def test_another_release_of_a_hull_library_is_another_cache_file(parts, cache, monkeypatch):
+    # the cache is shared under the home folder by every checkout and venv: hulls that another
+    # coacd or trimesh cut must not be read back as this one's
+    part = parts["rod_A"]
+    a = decompose.collision_obj(part, cache, method="regions", sectors=8)
+    assert set(decompose.library_versions()) == {"coacd", "trimesh", "numpy", "scipy"}
+    monkeypatch.setattr(decompose, "library_versions", lambda: {"trimesh": "0.0.1"})
+    b = decompose.collision_obj(part, cache, method="regions", sectors=8)
+    assert b != a and "0.0.1" in b.read_text().splitlines()[0]
+
+
 def _drop_over_shaft(obj_path, part, hole_xy):
     """Drop the rod flat with its big-end hole centred over a fixed 5 cm shaft narrower
     than the hole; return the rod's resting height (part origin z)."""
