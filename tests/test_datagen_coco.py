@@ -7,11 +7,11 @@ import contextlib
 import io
 import json
 
+import embreex  # noqa: F401  (a hard dependency: missing, the tests fail, never skip)
 import numpy as np
+import pycocotools  # noqa: F401
 import pytest
 
-pytest.importorskip("pycocotools")
-pytest.importorskip("embreex")
 pytestmark = pytest.mark.filterwarnings("ignore:__array__ implementation:DeprecationWarning")
 
 from pycocotools import mask as mask_utils  # noqa: E402

@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import os
 
+import embreex  # noqa: F401
 import numpy as np
 import pytest
+import trimesh  # a hard dependency, like embreex: missing, the tests fail, never skip
 
 from funcbin.labels import taxonomy
 from funcbin.labels.part import Hole, Part, Region
-
-trimesh = pytest.importorskip("trimesh")
-pytest.importorskip("embreex")
 
 THICK = 0.01  # ring thickness, m
 R_BIG = (0.015, 0.03)  # big end ring: hole radius, outer radius

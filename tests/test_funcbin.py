@@ -2,7 +2,6 @@
 
 import subprocess
 import sys
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -106,11 +105,11 @@ def test_help_is_fast_and_imports_nothing_heavy():
         "heavy = [m for m in ('torch', 'pybullet', 'trimesh', 'cv2') if m in sys.modules]\n"
         "print(heavy, time.time() - t)\n"
     )
-    t = time.time()
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     heavy, _ = out.stdout.rsplit(" ", 1)
+    # what makes --help slow is a heavy import; that is asserted, not a wall clock that a
+    # loaded CI machine can exceed (bench/ measures start-up time)
     assert heavy == "[]"
-    assert time.time() - t < 3.0
 
 
 @pytest.mark.parametrize("yaml_text, expect", [
