@@ -68,17 +68,20 @@ parts-models: $(STAMP)
 
 trials-parts: $(STAMP)
 	for p in plate bolt; do \
-	  .venv/bin/funcbin trials --config configs/trials/$$p.yaml --model runs/export/$$p.pt --trials 25 --out runs/trials-$$p/model && \
-	  .venv/bin/funcbin trials --config configs/trials/$$p.yaml --oracle --trials 25 --out runs/trials-$$p/oracle || exit 1; done
+	  .venv/bin/funcbin trials --config configs/trials/$$p.yaml --model runs/export/$$p.pt --trials 25 --out runs/trials-$$p/model $$(test -f runs/trials-$$p/model/progress/jobs.jsonl && echo --resume) && \
+	  .venv/bin/funcbin trials --config configs/trials/$$p.yaml --oracle --trials 25 --out runs/trials-$$p/oracle $$(test -f runs/trials-$$p/oracle/progress/jobs.jsonl && echo --resume) || exit 1; done
+
+# a trials folder that holds piles is continued (trials refuses to overwrite one)
+resume_if = $(if $(wildcard $(1)/progress/jobs.jsonl),--resume)
 
 # a quick smoke run (3 piles a rod): too few trials to separate the methods
 trials: $(STAMP)
-	.venv/bin/funcbin trials --config configs/trials/default.yaml --oracle --out runs/trials
+	.venv/bin/funcbin trials --config configs/trials/default.yaml --oracle --out runs/trials $(call resume_if,runs/trials)
 
 # the paper's Tables 1 and 2: 50 piles a rod a method, on model masks, then the oracle reference
 trials-paper: $(STAMP)
-	.venv/bin/funcbin trials --config configs/trials/paper.yaml --model $(MODEL) --out runs/trials-paper/model
-	.venv/bin/funcbin trials --config configs/trials/paper.yaml --oracle --out runs/trials-paper/oracle
+	.venv/bin/funcbin trials --config configs/trials/paper.yaml --model $(MODEL) --out runs/trials-paper/model $(call resume_if,runs/trials-paper/model)
+	.venv/bin/funcbin trials --config configs/trials/paper.yaml --oracle --out runs/trials-paper/oracle $(call resume_if,runs/trials-paper/oracle)
 
 bench: bench-datagen bench-train bench-infer bench-estimator
 
