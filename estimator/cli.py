@@ -124,7 +124,7 @@ def _estimate_depth(args) -> int:
     from funcbin.api import Estimator
     from funcbin.cell import load_cell
     from funcbin.estimator.run import write_frame
-    from funcbin.frame import read_camera, read_depth
+    from funcbin.frame import check_frame, read_camera, read_depth
 
     if args.oracle or not (args.camera or args.cell) or args.dataset:
         raise UserError("--depth: give --model M and --camera C or --cell CELL (a real frame has no dataset or oracle)")
@@ -133,10 +133,12 @@ def _estimate_depth(args) -> int:
     cell = load_cell(args.cell)
     if not args.camera and cell.camera is None:
         raise UserError(f"{args.cell}: the cell file names no camera; add camera: or give --camera")
-    est = Estimator.load(args.model, args.objects_model, args.config, cell=cell, method=args.method)
+    # the frame and its camera first: a bad file is one line before a model takes seconds to load
     depth = read_depth(args.depth, args.depth_encoding, args.depth_scale,
                        tuple(args.depth_range) if args.depth_range else None)
     cam = read_camera(args.camera) if args.camera else cell.camera
+    check_frame(depth, cam, str(args.depth))
+    est = Estimator.load(args.model, args.objects_model, args.config, cell=cell, method=args.method)
     res = est(depth, cam, top=args.top)
     res.update(source={"depth": str(args.depth), "camera": str(args.camera or args.cell)},
                K=cam["K"].tolist(), T_world_cam=None if cam["T_world_cam"] is None else cam["T_world_cam"].tolist())

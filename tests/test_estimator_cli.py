@@ -173,3 +173,21 @@ def test_oracle_on_the_datagen_tiny_dataset(tiny_dataset, tmp_path, capsys):
         # A in the world: near the bin floor (z = 0), inside the rods' reach
         assert -0.01 < c["A"]["position_world"][2] < 0.15
         assert len(c["G"]["angles_rad"]) == 3
+
+
+def test_a_bad_frame_or_camera_is_refused_before_the_model_loads(tmp_path, capsys):
+    # the model path does not exist: had it been loaded first, the error would name it
+    depth = tmp_path / "frame.png"
+    cv2.imwrite(str(depth), np.full((48, 64), 700, np.uint16))
+    cam = tmp_path / "cam.yaml"
+    cam.write_text("fx: 80\nfy: 80\ncx: 32\ncy: wide\nwidth: 64\nheight: 48\n")
+    args = ["estimate", "--model", str(tmp_path / "none.pt"), "--depth", str(depth),
+            "--camera", str(cam), "--out", str(tmp_path / "out")]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cam.yaml" in err and "cy" in err and "none.pt" not in err and len(err.splitlines()) == 1
+    cam.write_text("fx: 80\nfy: 80\ncx: 32\ncy: 24\nwidth: 640\nheight: 480\n")
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert "640 x 480" in err and "none.pt" not in err
+    assert not (tmp_path / "out").exists()
