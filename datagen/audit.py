@@ -121,7 +121,8 @@ def audit(dataset_dir: str | Path, progress: bool = True) -> dict:
         "missing_scenes": missing,
         "coco_problems": found["coco"],
     }
-    report["ok"] = bool(below == 0 and outside_in == 0 and not damaged and not missing and not found["coco"]
+    report["ok"] = bool(below == 0 and outside_in == 0 and not damaged and not missing
+                        and not found["coco"]
                         and report["max_interpenetration_mm"] <= tol_p * 1000 + 1e-9)
     return report
 
@@ -152,7 +153,7 @@ def format_report(r: dict) -> str:
         f"picking sequences cut short: {stops}",
         f"  damaged scenes: {_listing(r['damaged_scenes'])}; scenes missing: "
         f"{', '.join(map(str, r['missing_scenes'])) or 'none'}",
-        f"  COCO files: {'; '.join(f'{p}: {why}' for p, why in r['coco_problems'].items()) or 'ok'}",
+        f"  COCO files: {'; '.join(f'{p}: {w}' for p, w in r['coco_problems'].items()) or 'ok'}",
         f"  {'OK' if r['ok'] else 'FAILED'}",
     ]
     return "\n".join(lines)

@@ -86,14 +86,16 @@ def _content_damage(scene_dir: Path) -> str | None:
             if got is None:
                 return f"{name} is not a PNG"
             if None not in want and got != want:
-                return f"{name} is {got[0]}x{got[1]} but its camera is {want[0]}x{want[1]} (scene.json)"
+                return (f"{name} is {got[0]}x{got[1]} but its camera is {want[0]}x{want[1]} "
+                        "(scene.json)")
     return None
 
 
 def _signature(scene_dir: Path) -> tuple:
     """(name, size, mtime) of every file of a folder: changes whenever one is written."""
     with os.scandir(scene_dir) as it:
-        return tuple(sorted((e.name, (s := e.stat()).st_size, s.st_mtime_ns) for e in it if e.is_file()))
+        stats = [(e.name, e.stat()) for e in it if e.is_file()]
+    return tuple(sorted((name, s.st_size, s.st_mtime_ns) for name, s in stats))
 
 
 @lru_cache(maxsize=8192)
@@ -112,8 +114,9 @@ def damaged_error(scene_dir: Path, why: str) -> UserError:
 
 
 def missing_error(root: Path, scene: int) -> UserError:
-    return UserError(f"{root / 'scenes' / f'{scene:06d}'}: scene {scene} (in {root / 'dataset.json'}'s "
-                     "splits) is missing; regenerate it with `funcbin dataset --config C --out D --resume`")
+    return UserError(f"{root / 'scenes' / f'{scene:06d}'}: scene {scene} (in "
+                     f"{root / 'dataset.json'}'s splits) is missing; regenerate it with "
+                     "`funcbin dataset --config C --out D --resume`")
 
 
 _unchecked: set[str] = set()
@@ -129,7 +132,8 @@ def check_scene(scene_dir: str | Path) -> None:
     """
     d = Path(scene_dir)
     if not d.is_dir():
-        raise UserError(f"{d}: scene folder missing; regenerate it with `funcbin dataset ... --resume`")
+        raise UserError(f"{d}: scene folder missing; regenerate it with "
+                        "`funcbin dataset --config C --out D --resume`")
     if not (d / CHECKSUMS).is_file():
         root = str(d.parent.parent)
         if (d.parent.parent / "config.json").is_file():
@@ -182,8 +186,8 @@ def _coco_problem(path: Path, split: str, scenes: set[int]) -> str | None:
     names = {Path(str(im["file_name"])).parent.name for im in data["images"]}
     got = {int(n) if n.isdigit() else -1 for n in names}
     if got != scenes:
-        return (f"its images are of scenes {sorted(got)[:8]}, split {split!r} of dataset.json lists "
-                f"{sorted(scenes)[:8]}; regenerate the dataset")
+        return (f"its images are of scenes {sorted(got)[:8]}, split {split!r} of dataset.json "
+                f"lists {sorted(scenes)[:8]}; regenerate the dataset")
     return None
 
 

@@ -1,4 +1,8 @@
-"""Reading a dataset back: ``load_frame`` is what downstream stages use (CONTRACTS.md)."""
+"""Reading a dataset back: ``load_frame`` is what downstream stages use (CONTRACTS.md).
+
+Every scene folder a reader opens (``load_scene``, and the scenes of a dataset's COCO file
+through ``read_coco``) is checked against its ``files.sha256`` and its cameras' sizes first,
+once a process (``integrity.check_scene``): a damaged or edited scene is a UserError."""
 
 from __future__ import annotations
 

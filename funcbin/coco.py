@@ -42,8 +42,8 @@ def _check_ids(data: dict, path) -> None:
             raise UserError(f"{path}: {what} ids are not unique; regenerate the dataset")
     for a in data["annotations"]:
         if a["image_id"] not in ids["images"]:
-            raise UserError(f"{path}: annotation {a['id']} has image_id {a['image_id']!r}, which is not "
-                            "among its images; regenerate the dataset")
+            raise UserError(f"{path}: annotation {a['id']} has image_id {a['image_id']!r}, which "
+                            "is not among its images; regenerate the dataset")
 
 
 def merge_joint(functions: dict, objects: dict, categories: list[dict], path) -> dict:

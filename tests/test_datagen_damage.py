@@ -45,7 +45,8 @@ def _edit_depth(ds, scene=1, frame=0, shape=None):
 
 
 def _export(ds, tmp_path, fmt="coco"):
-    return main(["dataset", "export", str(ds), "--format", fmt, "--out", str(tmp_path / "x"), "--no-progress"])
+    return main(["dataset", "export", str(ds), "--format", fmt, "--out", str(tmp_path / "x"),
+                 "--no-progress"])
 
 
 @pytest.mark.parametrize("damage", ["wrong_size", "wrong_size_checksums_too", "scene_json_cut",
@@ -56,7 +57,7 @@ def test_export_refuses_a_damaged_dataset_naming_the_file(ds, tmp_path, capsys, 
         png = _edit_depth(ds, 1, 0, shape=(60, 80))
         if damage.endswith("too"):
             _rewrite_checksums(png.parent)
-            want = "000001: scene damaged: f00.depth.png is 60x80 but its camera is 120x160 (scene.json)"
+            want = "000001: scene damaged: f00.depth.png is 60x80 but its camera is 120x160"
         else:
             want = "000001: scene damaged: f00.depth.png does not match its checksum"
     elif damage == "scene_json_cut":
@@ -100,7 +101,8 @@ def test_audit_reads_every_splits_coco_files(ds, capsys, cut):
     assert main(["dataset", "audit", str(ds), "--no-progress"]) == 1
     out = capsys.readouterr().out
     line = next(x for x in out.splitlines() if "COCO files:" in x)
-    assert str(ann) in line and ("not readable COCO JSON" if cut else "missing (split 'val'") in line
+    assert str(ann) in line
+    assert ("not readable COCO JSON" if cut else "missing (split 'val'") in line
     assert "FAILED" in out
 
 
@@ -112,7 +114,8 @@ def test_audit_finds_a_coco_file_of_other_scenes_or_with_dangling_ids(ds, capsys
     test.write_text(json.dumps(data))
     assert main(["dataset", "audit", str(ds), "--no-progress"]) == 1
     line = next(x for x in capsys.readouterr().out.splitlines() if "COCO files:" in x)
-    assert "functions_val.json: its images are of scenes [3], split 'val' of dataset.json lists [2]" in line
+    assert "functions_val.json: its images are of scenes [3], split 'val' of dataset.json" in line
+    assert "lists [2]" in line
     assert "functions_test.json: annotation" in line and "image_id 99999" in line
 
 
@@ -125,7 +128,8 @@ def test_every_reader_refuses_an_edited_depth_png(ds):
     png = _edit_depth(ds, 3, 1)
     want = f"{png.parent}: scene damaged: f01.depth.png does not match its checksum"
     for read in (lambda: load_frame(ds, 3, 0), lambda: read_split(ds, "functions", "test"),
-                 lambda: open_split(ds, "functions", "test"), lambda: open_split(ds, "joint", "test"),
+                 lambda: open_split(ds, "functions", "test"),
+                 lambda: open_split(ds, "joint", "test"),
                  lambda: OracleMasks(ds)(3, 0)):
         with pytest.raises(UserError) as e:
             read()
@@ -133,7 +137,7 @@ def test_every_reader_refuses_an_edited_depth_png(ds):
     load_frame(ds, 0, 0)  # other scenes read on
 
 
-def test_estimate_and_preview_refuse_an_edited_depth_png_and_preview_leaves_nothing(ds, tmp_path, capsys):
+def test_estimate_and_preview_refuse_an_edited_depth_png_leaving_nothing(ds, tmp_path, capsys):
     _edit_depth(ds, 1, 0)
     assert main(["estimate", "--oracle", "--dataset", str(ds), "--scene", "1",
                  "--out", str(tmp_path / "est")]) == 2
