@@ -38,9 +38,9 @@ test: $(STAMP)
 # fails here asserts one chaotic outcome, which another CPU of this kind will not reproduce
 JITTER_SEEDS ?= 1 2 3
 test-jitter: $(STAMP)
-	for s in $(JITTER_SEEDS); do \
+	rc=0; for s in $(JITTER_SEEDS); do \
 	  echo "FUNCBIN_SIM_JITTER=$$s"; \
-	  FUNCBIN_SIM_JITTER=$$s $(PY) -m pytest -q -m "physics or training" tests || exit 1; done
+	  FUNCBIN_SIM_JITTER=$$s $(PY) -m pytest -q -m "physics or training" tests || rc=1; done; exit $$rc
 
 lint: $(STAMP)
 	.venv/bin/ruff check .

@@ -9,7 +9,6 @@ world, so the table does not depend on the number of workers.
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -293,13 +292,13 @@ def _row(job: Job, method: str, poses: dict, cand: dict | None, res, why: str) -
 def dataset_jobs(cfg: TrialsConfig, dataset: str | Path) -> list[Job]:
     """Jobs over a dataset's frames: for each rod, its (scene, frame 0) in an order the seed
     shuffles, the first ``trials_per_rod`` of them."""
-    from funcbin.datagen.io import load_manifest
+    from funcbin.datagen.io import load_manifest, load_scene
 
     root = Path(dataset)
     load_manifest(root)
     by_rod: dict[str, list[int]] = {}
     for sj in sorted((root / "scenes").glob("*/scene.json")):
-        s = json.loads(sj.read_text())
+        s = load_scene(root, int(sj.parent.name))  # checked and parsed as every reader does
         by_rod.setdefault(s["part"], []).append(int(s["scene"]))
     jobs = []
     shown = 0

@@ -50,8 +50,7 @@ def _pose_set(sim, boxes, parts: list[dict], verts, obj, mass, cfg) -> tuple[int
 
 def audit(dataset_dir: str | Path, progress: bool = True) -> dict:
     """The audit report (plain values); ``ok`` is True when every check passes."""
-    from tqdm import tqdm
-
+    from funcbin.bars import progress_bar
     from funcbin.config import from_dict
     from funcbin.datagen import decompose, physics
     from funcbin.datagen.config import DatasetConfig, load_checked_part
@@ -76,7 +75,7 @@ def audit(dataset_dir: str | Path, progress: bool = True) -> dict:
     worst = {"penetration_m": 0.0, "scene": None}
     redraws, pick_stops, attempts = Counter(), Counter(), 0
     with physics.Sim(cfg.physics.sim) as sim:
-        for i in tqdm(scene_ids, unit="scene", disable=not progress, desc="audit"):
+        for i in progress_bar(scene_ids, unit="scene", disable=not progress, desc="audit"):
             sj = load_scene(root, i)
             rec = json.loads((root / "scenes" / f"{i:06d}" / "annotations.json").read_text(encoding="utf-8"))
             redraws.update(rec.get("redraws", {}))

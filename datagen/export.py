@@ -85,15 +85,15 @@ def _link(target: str, link: Path) -> None:
 
 def export_coco(root: Path, man: dict, out: Path, progress: bool) -> dict:
     from pycocotools import mask as mask_utils
-    from tqdm import tqdm
 
+    from funcbin.bars import progress_bar
     from funcbin.io import dumps_json
 
     enc = man["encoding"]
     counts: dict[str, dict] = {}
     for split in _splits(root, man):
         fn = _coco(root, "functions", split)
-        for im in tqdm(fn["images"], desc=f"coco {split}", unit="frame", disable=not progress, leave=False):
+        for im in progress_bar(fn["images"], desc=f"coco {split}", unit="frame", disable=not progress, leave=False):
             src = root / im["file_name"]
             _imwrite(out / "images" / split / image_name(im["file_name"]), eq1_rgb(src, enc["p_min_m"], enc["p_max_m"]))
             (out / "depth" / split).mkdir(parents=True, exist_ok=True)

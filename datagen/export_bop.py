@@ -104,8 +104,7 @@ def _mk(path: Path) -> Path:
 
 
 def export_bop(root: Path, man: dict, out: Path, progress: bool, splits: list[str]) -> dict:
-    from tqdm import tqdm
-
+    from funcbin.bars import progress_bar
     from funcbin.datagen.io import load_scene
     from funcbin.io import dumps_json
 
@@ -125,7 +124,7 @@ def export_bop(root: Path, man: dict, out: Path, progress: bool, splits: list[st
     counts: dict[str, dict] = {}
     for split in splits:
         n_gt = 0
-        for scene in tqdm(man["splits"][split], desc=f"bop {split}", unit="scene", disable=not progress, leave=False):
+        for scene in progress_bar(man["splits"][split], desc=f"bop {split}", unit="scene", disable=not progress, leave=False):
             sj = load_scene(root, scene)
             if sj["part"] not in obj_ids:
                 raise UserError(f"{root}: scene {scene} uses part {sj['part']!r}, not in dataset.json's parts")

@@ -74,8 +74,7 @@ def label_lines(anns: list[dict], classes: dict[int, int], width: int, height: i
 
 def export_yolo(root: Path, man: dict, out: Path, progress: bool, splits: list[str], final: Path) -> dict:
     """One YOLO dataset of the function regions (``--task`` objects: see docs/datagen.md)."""
-    from tqdm import tqdm
-
+    from funcbin.bars import progress_bar
     from funcbin.datagen.export import _coco, _imwrite, eq1_rgb, image_name
 
     enc = man["encoding"]
@@ -90,7 +89,7 @@ def export_yolo(root: Path, man: dict, out: Path, progress: bool, splits: list[s
         for a in data["annotations"]:
             by_image.setdefault(int(a["image_id"]), []).append(a)
         n = 0
-        for im in tqdm(data["images"], desc=f"yolo {split}", unit="frame", disable=not progress, leave=False):
+        for im in progress_bar(data["images"], desc=f"yolo {split}", unit="frame", disable=not progress, leave=False):
             name = image_name(im["file_name"])
             _imwrite(out / "images" / split / name, eq1_rgb(root / im["file_name"], enc["p_min_m"], enc["p_max_m"]))
             lines = label_lines(by_image.get(int(im["id"]), []), classes, int(im["width"]), int(im["height"]))
