@@ -12,19 +12,28 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "dataset",
         help="generate a bin-scene depth dataset (or: merge, preview, audit)",
-        description="funcbin dataset --config C --out D [--scenes N] [--workers W] [--shard K/N] [--resume]; "
+        description="funcbin dataset --config C --out D [--scenes N] "
+                    "[--workers W | --ray [ADDRESS]] [--shard K/N] [--resume]; "
                     "or funcbin dataset merge|preview|export|audit ...",
     )
     p.add_argument("--config", default=None, help="dataset YAML (default: built-in defaults)")
     p.add_argument("--out", default=None, help="output folder")
     p.add_argument("--scenes", type=int, default=None, help="number of scenes (overrides the config)")
     p.add_argument("--seed", type=int, default=None, help="base seed (overrides the config)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default 1)")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="one Ray task per scene: on a local Ray (no ADDRESS; RAY_ADDRESS if "
+                        "set) or the cluster at ADDRESS; --out must be on a filesystem every "
+                        "node shares; combines with --shard, not --workers "
+                        "(needs pip install 'funcbin[ray]')")
     p.add_argument("--shard", default=None, metavar="K/N",
                    help="generate scenes i with i %% N == K (default: from SLURM_ARRAY_TASK_ID/"
                         "SLURM_ARRAY_TASK_COUNT or JOB_COMPLETION_INDEX/FUNCBIN_SHARD_COUNT, else 0/1); "
                         "the shards may share one --out")
     p.add_argument("--resume", action="store_true", help="keep the finished scenes of --out, make the rest")
+    p.add_argument("--verify", action="store_true",
+                   help="with --resume: hash every finished scene's files and make again those that "
+                        "do not match files.sha256 (without it a finished scene is trusted)")
     p.add_argument("--cell", default=None, help="render for this cell: its camera (size, intrinsics) and bin "
                    "(funcbin/cell.py) over the config's")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -34,7 +43,13 @@ def register(subparsers) -> None:
     m = sub.add_parser("merge", help="join shard folders of one config into OUT and write its COCO files")
     m.add_argument("merge_out", metavar="OUT")
     m.add_argument("shards", nargs="+", metavar="SHARD_DIR")
-    m.set_defaults(func=_merge, outputs=[("merge_out", "dir")], lock="merge_out")
+    how = m.add_mutually_exclusive_group()
+    how.add_argument("--link", dest="merge_mode", action="store_const", const="link",
+                     help="hard-link the scene files into OUT instead of copying them (no second "
+                          "copy on disk; copied where OUT is on another filesystem)")
+    how.add_argument("--move", dest="merge_mode", action="store_const", const="move",
+                     help="move the scene folders out of the shards into OUT")
+    m.set_defaults(func=_merge, outputs=[("merge_out", "dir")], lock="merge_out", merge_mode="copy")
 
     v = sub.add_parser("preview", help="write overlays (function colours over depth, outlines) of a dataset")
     v.add_argument("dataset", metavar="D")
@@ -61,8 +76,18 @@ def _generate(args) -> int:
 
     if args.out is None:
         raise UserError("dataset: --out is required (the folder to write the dataset to)")
-    if args.workers < 1:
-        raise UserError(f"--workers {args.workers}: must be >= 1")
+    if args.ray is not None and args.workers is not None:
+        raise UserError(f"--workers {args.workers} with --ray: Ray runs one scene per cluster CPU; "
+                        "drop --workers (size the cluster with `ray start --num-cpus`)")
+    if args.verify and not args.resume:
+        raise UserError("--verify: it checks the finished scenes --resume keeps; pass --resume too")
+    workers = 1 if args.workers is None else args.workers
+    if workers < 1:
+        raise UserError(f"--workers {workers}: must be >= 1")
+    if args.ray is not None:
+        from funcbin.datagen.ray_backend import require_ray
+
+        require_ray()  # before the config loads and --out is made
     from funcbin.datagen.config import load_config
     from funcbin.datagen.pipeline import generate, parse_shard
 
@@ -77,8 +102,9 @@ def _generate(args) -> int:
     from funcbin.cell import load_cell
 
     cfg = load_config(args.config, overrides, cell=load_cell(args.cell))
-    s = generate(cfg, args.out, workers=args.workers, shard=shard, resume=args.resume,
-                 source=args.config or "config", progress=not args.no_progress)
+    s = generate(cfg, args.out, workers=workers, shard=shard, resume=args.resume,
+                 source=args.config or "config", progress=not args.no_progress, ray=args.ray,
+                 verify=args.verify)
     t = s["times"]
     fps = s["frames"] / s["elapsed_s"] if s["elapsed_s"] > 0 else 0.0
     red = ", ".join(f"{k} {v}" for k, v in sorted(s["redraws"].items())) or "none"
@@ -100,7 +126,7 @@ def _generate(args) -> int:
 def _merge(args) -> int:
     from funcbin.datagen.finalize import merge
 
-    path = merge(args.merge_out, args.shards)
+    path = merge(args.merge_out, args.shards, mode=args.merge_mode)
     print(path)
     return 0
 

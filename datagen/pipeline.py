@@ -189,23 +189,40 @@ def _remove_leftovers(out_dir: Path, shard: tuple[int, int]) -> None:
 
 
 def generate(cfg: DatasetConfig, out_dir: str | Path, workers: int = 1, shard: tuple[int, int] = (0, 1),
-             resume: bool = False, source: str = "config", progress: bool = True) -> dict:
+             resume: bool = False, source: str = "config", progress: bool = True,
+             ray: str | None = None, verify: bool = False) -> dict:
     """Generate the scenes of ``shard`` into ``out_dir``; finalize when all are there.
 
+    ``resume`` keeps the finished scenes there, trusted by their files.sha256 record (nothing
+    hashed); with ``verify`` every one is hashed and those that do not match are made again.
+
+    ``ray``: None, scenes in this process or a pool of ``workers``; else one Ray task per
+    scene (datagen/ray_backend.py) on a local Ray ("") or the cluster at that address.
     Returns a summary: scenes written, this shard's scenes already there (skipped), frames,
     redraws by reason, timings, whether the dataset was finalized.
     """
-    out_dir = Path(out_dir)
+    if ray is None:
+        return _generate_shard(cfg, Path(out_dir), workers, shard, resume, source, progress, None,
+                               verify)
+    from funcbin.datagen import ray_backend
+
+    with ray_backend.connected(ray):  # before --out is touched: a failed connect leaves nothing
+        return _generate_shard(cfg, Path(out_dir), 1, shard, resume, source, progress, ray, verify)
+
+
+def _generate_shard(cfg: DatasetConfig, out_dir: Path, workers: int, shard: tuple[int, int],
+                    resume: bool, source: str, progress: bool, ray: str | None,
+                    verify: bool = False) -> dict:
     k, n = shard
     prepare_out(out_dir, cfg, resume, shard)
     with _shard_lock(out_dir, shard):
         _remove_leftovers(out_dir, shard)
         mine = [i for i in range(cfg.scenes) if i % n == k]
-        done = complete_scenes(out_dir)
+        done = complete_scenes(out_dir, verify=verify)
         todo = [i for i in mine if i not in done]
         # decompositions once, before the workers start (they find them in the cache)
         prepare_collision_objs(cfg, source)
-        summary = _run_scenes(cfg, source, out_dir, todo, workers, progress)
+        summary = _run_scenes(cfg, source, out_dir, todo, workers, progress, ray is not None)
         summary["skipped"] = len(mine) - len(todo)
     summary["finalized"] = False
     with _folder_lock(out_dir):  # shards finishing together take turns (same bytes either way)
@@ -216,8 +233,9 @@ def generate(cfg: DatasetConfig, out_dir: str | Path, workers: int = 1, shard: t
 
 
 def _run_scenes(cfg: DatasetConfig, source: str, out_dir: Path, todo: list[int], workers: int,
-                progress: bool) -> dict:
-    """Generate and write scenes ``todo`` (serially, or in a pool of ``workers``)."""
+                progress: bool, ray: bool = False) -> dict:
+    """Generate and write scenes ``todo`` (serially, in a pool of ``workers``, or as Ray tasks
+    on the cluster connected to)."""
     from funcbin.bars import progress_bar
 
     summary = {"written": 0, "frames": 0, "redraws": Counter(), "times": Counter(), "rss_mb": {}}
@@ -236,7 +254,14 @@ def _run_scenes(cfg: DatasetConfig, source: str, out_dir: Path, todo: list[int],
         bar.update(1)
 
     try:
-        if workers <= 1 or len(todo) <= 1:
+        if ray:
+            from funcbin.datagen import ray_backend
+
+            with contextlib.closing(ray_backend.scenes(cfg, source, out_dir, todo,
+                                                       logging.getLogger().level)) as results:
+                for res in results:
+                    take(res)
+        elif workers <= 1 or len(todo) <= 1:
             _worker_init(cfg, source, str(out_dir), logging.getLogger().level)
             try:
                 for i in todo:
