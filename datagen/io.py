@@ -123,14 +123,22 @@ def read_coco(path: str | Path, check_scenes: bool = True) -> dict:
     except (OSError, ValueError) as e:
         raise UserError(f"{path}: not readable COCO JSON ({e}); regenerate the dataset") from None
     coco.check(data, path)
-    if check_scenes and Path(path).parent.name == "annotations":
-        from funcbin.datagen.integrity import check_scene
-
-        root = Path(path).parent.parent
-        rel = {Path(str(im["file_name"])).parent for im in data["images"]}
-        for d in sorted(r for r in rel if r.parent == Path("scenes")):
-            check_scene(root / d)
+    if check_scenes:
+        check_scenes_of(path, [im["file_name"] for im in data["images"]])
     return data
+
+
+def check_scenes_of(path: str | Path, file_names) -> None:
+    """``integrity.check_scene`` of each scene folder the images ``file_names`` of the COCO
+    file ``path`` lie in, where that is a dataset's own (``DATASET/annotations/*.json``)."""
+    if Path(path).parent.name != "annotations":
+        return
+    from funcbin.datagen.integrity import check_scene
+
+    root = Path(path).parent.parent
+    rel = {Path(str(f)).parent for f in file_names}
+    for d in sorted(r for r in rel if r.parent == Path("scenes")):
+        check_scene(root / d)
 
 
 def read_split(dataset_dir: str | Path, task: str, split: str) -> dict:

@@ -13,13 +13,15 @@ import contextlib
 import io
 import logging
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
-from funcbin.datagen.io import annotation_file, read_coco
+from funcbin.datagen.io import annotation_file, check_scenes_of
 from funcbin.errors import UserError
 from funcbin.labels import taxonomy
+from funcbin.train.coco_index import CocoIndex, open_index
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +61,12 @@ class AugConfig:
 
 @dataclass
 class Split:
-    """One split of one dataset, checked: what the Dataset and COCOeval need."""
+    """One split of one dataset, checked: what the Dataset and COCOeval need.
+
+    ``index`` reads an image's record and annotations from the annotation file when a sample
+    needs them (``CocoIndex``, ``JointIndex``); ``coco``, the pycocotools COCO of the whole
+    split, is made the first time it is asked for (evaluation, on one process).
+    """
 
     root: Path
     ann_file: Path
@@ -69,13 +76,55 @@ class Split:
     image_ids: list[int]
     p_min_m: float
     p_max_m: float
-    coco: object  # pycocotools.coco.COCO
+    index: object  # CocoIndex | JointIndex
+
+    @cached_property
+    def coco(self):
+        """pycocotools.coco.COCO of the split."""
+        return _load_coco(self.index.dataset())
 
 
-def _load_coco(path: Path, data: dict | None = None):
+class JointIndex:
+    """The functions and the objects file of a split read as one (what ``funcbin.coco.merge_joint``
+    makes of them): an image's function annotations, then its whole-part ones with ids after
+    the function ones (in the objects file's order) and category ids moved to ``categories``'s."""
+
+    def __init__(self, functions: CocoIndex, objects: CocoIndex, categories: list[dict], path: Path):
+        if not np.array_equal(functions.ids, objects.ids):
+            raise UserError(f"{path}: the functions and objects files list different images; regenerate the dataset")
+        by_name = {c["name"]: c["id"] for c in categories if c.get("kind") == "object"}
+        self.move = {}
+        for c in objects.categories:
+            if c["name"] not in by_name:
+                raise UserError(f"{path}: object category {c['name']!r} is not among the joint categories")
+            self.move[int(c["id"])] = by_name[c["name"]]
+        self.functions, self.objects, self.path, self.categories = functions, objects, path, categories
+        self.ids, self.first = functions.ids, functions.max_annotation_id + 1
+
+    def _moved(self, a: dict, pos: int) -> dict:
+        cat = self.move.get(int(a["category_id"]))
+        if cat is None:
+            raise UserError(f"{self.path}: annotation {a['id']} has category_id {a['category_id']}, not among "
+                            "the file's categories; regenerate the dataset")
+        return dict(a, id=self.first + pos, category_id=cat)
+
+    def image(self, image_id: int) -> dict:
+        return self.functions.image(image_id)
+
+    def annotations(self, image_id: int) -> list[dict]:
+        ob = self.objects
+        return self.functions.annotations(image_id) + [
+            self._moved(ob.annotation(r), int(ob.ann_pos[r])) for r in ob.annotation_rows(image_id)]
+
+    def dataset(self) -> dict:
+        fn = self.functions.dataset()
+        objs = [self._moved(a, i) for i, a in enumerate(self.objects.file_annotations())]
+        return dict(fn, annotations=fn["annotations"] + objs, categories=[dict(c) for c in self.categories])
+
+
+def _load_coco(data: dict):
     from pycocotools.coco import COCO
 
-    data = read_coco(path) if data is None else data
     with contextlib.redirect_stdout(io.StringIO()):
         c = COCO()
         c.dataset = data
@@ -118,8 +167,8 @@ def open_split(root: str | Path, task: str, split: str) -> Split:
     ann_file = annotation_file(root, "functions" if task == "joint" else task, split)
     if task == "joint":
         return _open_joint(root, meta, ann_file, split)
-    coco = _load_coco(ann_file)
-    cats = sorted(coco.dataset.get("categories", []), key=lambda c: c["id"])
+    index = _open_index(ann_file)
+    cats = sorted(index.categories, key=lambda c: c["id"])
     if task == "functions":
         family = family_of(meta, cats, str(ann_file))
     else:
@@ -129,24 +178,30 @@ def open_split(root: str | Path, task: str, split: str) -> Split:
             raise UserError(f"{ann_file}: object categories {names} are not labels.taxonomy.object_categories "
                             "of known families; regenerate the dataset")
         family = "+".join(names)
-    return _split(root, meta, ann_file, task, family, cats, coco, split)
+    return _split(root, meta, ann_file, task, family, cats, index, split)
+
+
+def _open_index(ann_file: Path) -> CocoIndex:
+    """The file's index, and the scene folders its images lie in checked (as ``read_coco``)."""
+    index = open_index(ann_file)
+    check_scenes_of(ann_file, index.file_names)
+    return index
 
 
 def _open_joint(root: Path, meta: dict, ann_file: Path, split: str) -> Split:
-    """The functions and the objects file of a split as one COCO (labels.taxonomy.joint_categories)."""
-    from funcbin import coco as coco_check
-
-    fn = read_coco(ann_file)
-    family = family_of(meta, sorted(fn["categories"], key=lambda c: c["id"]), str(ann_file))
+    """The functions and the objects file of a split as one (labels.taxonomy.joint_categories)."""
+    fn = _open_index(ann_file)
+    family = family_of(meta, sorted(fn.categories, key=lambda c: c["id"]), str(ann_file))
     obj_file = annotation_file(root, "objects", split)
-    ob = read_coco(obj_file)
-    cats = taxonomy.joint_categories(family, [c["name"] for c in sorted(ob["categories"], key=lambda c: c["id"])])
-    merged = coco_check.merge_joint(fn, ob, cats, obj_file)
-    return _split(root, meta, ann_file, "joint", family, cats, _load_coco(ann_file, merged), split)
+    ob = _open_index(obj_file)
+    cats = taxonomy.joint_categories(family, [c["name"] for c in sorted(ob.categories, key=lambda c: c["id"])])
+    index = JointIndex(fn, ob, cats, obj_file)
+    return _split(root, meta, ann_file, "joint", family, cats, index, split)
 
 
-def _split(root: Path, meta: dict, ann_file: Path, task: str, family: str, cats: list[dict], coco, split: str) -> Split:
-    image_ids = sorted(coco.getImgIds())
+def _split(root: Path, meta: dict, ann_file: Path, task: str, family: str, cats: list[dict], index,
+           split: str) -> Split:
+    image_ids = index.ids.tolist()
     if not image_ids:
         raise UserError(f"{ann_file}: split {split!r} has no images; generate more scenes or choose another split")
     enc = meta.get("encoding") or {}
@@ -156,7 +211,22 @@ def _split(root: Path, meta: dict, ann_file: Path, task: str, family: str, cats:
         raise UserError(f"{root / 'dataset.json'}: encoding.p_min_m / p_max_m missing; regenerate the dataset") from None
     if not p_max > p_min > 0:
         raise UserError(f"{root / 'dataset.json'}: encoding needs 0 < p_min_m < p_max_m, got {p_min}, {p_max}")
-    return Split(root, ann_file, task, family, [dict(c) for c in cats], image_ids, p_min, p_max, coco)
+    return Split(root, ann_file, task, family, [dict(c) for c in cats], image_ids, p_min, p_max, index)
+
+
+def ann_to_mask(ann: dict, height: int, width: int) -> np.ndarray:
+    """(height, width) uint8 mask of a COCO annotation: ``pycocotools.coco.COCO.annToMask``
+    (polygons, uncompressed or compressed RLE) without a COCO object."""
+    from pycocotools import mask as mask_utils
+
+    segm = ann["segmentation"]
+    if isinstance(segm, list):
+        rle = mask_utils.merge(mask_utils.frPyObjects(segm, height, width))
+    elif isinstance(segm["counts"], list):
+        rle = mask_utils.frPyObjects(segm, height, width)
+    else:
+        rle = segm
+    return mask_utils.decode(rle)
 
 
 def _boxes_from_masks(masks: np.ndarray) -> np.ndarray:
@@ -266,14 +336,14 @@ class DepthCocoDataset:
         """(depth_m (H, W) float32, masks (N, H, W) uint8, annotations) before augmentation."""
         from funcbin.depth import read_depth_png
 
-        coco = self.split.coco
-        info = coco.imgs[image_id]
+        index = self.split.index
+        info = index.image(image_id)
         depth_m = read_depth_png(self.split.root / info["file_name"],
                                  f"it is listed in {self.split.ann_file}: regenerate the dataset")
-        anns = [a for a in coco.imgToAnns.get(image_id, []) if not a.get("iscrowd", 0)]
+        anns = [a for a in index.annotations(image_id) if not a.get("iscrowd", 0)]
         h, w = depth_m.shape
         if anns:
-            masks = np.stack([coco.annToMask(a) for a in anns]).astype(np.uint8)
+            masks = np.stack([ann_to_mask(a, info["height"], info["width"]) for a in anns]).astype(np.uint8)
             if masks.shape[1:] != (h, w):
                 raise UserError(f"{self.split.ann_file}: image {image_id} masks are {masks.shape[1:]}, depth is {(h, w)}")
         else:
