@@ -62,7 +62,7 @@ def connected(address: str):
         what = f"--ray {address}" if address else "--ray"
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise UserError(f"{what}: cannot connect to Ray ({first}); start a cluster with "
-                        "`ray start --head` or give its address (e.g. --ray 10.0.0.1:6379)") from None
+                        "`ray start --head` or give its address (--ray HOST:6379)") from None
     try:
         yield
     finally:
