@@ -3,10 +3,14 @@ the COCO files from the folders alone, ``merge`` joins shard folders (same bytes
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import functools
 import json
 import logging
 import os
 import shutil
+import tempfile
 from collections import Counter
 from pathlib import Path
 
@@ -31,7 +35,7 @@ from funcbin.datagen.layout import (
     scene_folders,
 )
 from funcbin.errors import UserError
-from funcbin.io import write_json, write_text
+from funcbin.io import atomic_write, write_json
 
 log = logging.getLogger(__name__)
 
@@ -59,8 +63,13 @@ def split_of(cfg: DatasetConfig) -> dict[str, list[int]]:
 
 
 def finalize(out_dir: str | Path, cfg: DatasetConfig) -> Path:
-    """Assemble the COCO files per split and dataset.json from the scene folders."""
-    from funcbin.datagen import coco
+    """Assemble the COCO files per split and dataset.json from the scene folders.
+
+    Every scene is checked against its checksums first (``integrity.check_scene``: nothing
+    is written from a damaged one); each split's COCO files are then streamed scene by
+    scene, so memory does not grow with the number of frames.
+    """
+    from funcbin.datagen.integrity import check_scene
     from funcbin.labels import taxonomy
 
     out_dir = Path(out_dir)
@@ -70,26 +79,17 @@ def finalize(out_dir: str | Path, cfg: DatasetConfig) -> Path:
     categories = taxonomy.categories(families[0])
     object_categories = taxonomy.object_categories(families)
     splits = split_of(cfg)
+    for i in range(cfg.scenes):
+        check_scene(out_dir / "scenes" / scene_dir_name(i))
     counts = {"scenes": cfg.scenes, "frames": 0, "images": {}, "function_annotations": {},
               "object_annotations": {}, "redraws": Counter(), "pick_stops": Counter(), "attempts": 0}
     for split, ids in splits.items():
-        images, fns, objs = [], [], []
-        for i in ids:
-            rec = json.loads((out_dir / "scenes" / scene_dir_name(i) / SCENE_RECORDS).read_text(encoding="utf-8"))
-            images += rec["images"]
-            fns += rec["functions"]
-            objs += rec["objects"]
-            counts["redraws"].update(rec["redraws"])
-            counts["pick_stops"].update(rec["pick_stops"])
-            counts["attempts"] += rec["attempts"]
-        counts["frames"] += len(images)
-        counts["images"][split] = len(images)
-        counts["function_annotations"][split] = len(fns)
-        counts["object_annotations"][split] = len(objs)
-        write_text(out_dir / "annotations" / f"functions_{split}.json",
-                   compact_json(coco.build(images, fns, categories)))
-        write_text(out_dir / "annotations" / f"objects_{split}.json",
-                   compact_json(coco.build(images, objs, object_categories)))
+        n = write_split(out_dir, split, ids, {"functions": categories, "objects": object_categories},
+                        counts)
+        counts["frames"] += n["images"]
+        counts["images"][split] = n["images"]
+        counts["function_annotations"][split] = n["functions"]
+        counts["object_annotations"][split] = n["objects"]
     counts["redraws"] = dict(sorted(counts["redraws"].items()))
     counts["pick_stops"] = dict(sorted(counts["pick_stops"].items()))
     from funcbin.datagen.scene import bin_boxes
@@ -115,6 +115,75 @@ def finalize(out_dir: str | Path, cfg: DatasetConfig) -> Path:
     for line in sparse_categories(out_dir, cfg, categories, counts["frames"]):
         log.warning("%s", line)
     return write_json(out_dir / "dataset.json", manifest)
+
+
+def write_split(out_dir: Path, split: str, ids: list[int], categories: dict[str, list[dict]],
+                counts: dict) -> Counter:
+    """Write ``annotations/{task}_{split}.json`` for each task of ``categories`` (functions,
+    objects) from scenes ``ids``' records, one scene in memory at a time; add the scenes'
+    redraws, pick stops and attempts to ``counts``. Returns images and annotations written.
+
+    The bytes are ``compact_json(coco.build(all images, all annotations, categories))``'s:
+    each scene's records go through ``coco.build`` (checked, images sorted, annotations
+    numbered), are renumbered after the scenes before and appended to temporary files,
+    which are joined under the keys' sorted order at the end.
+    """
+    from funcbin.datagen import coco
+
+    ann_dir = out_dir / "annotations"
+    ann_dir.mkdir(parents=True, exist_ok=True)
+    n: Counter = Counter()
+    last_image = 0
+    with contextlib.ExitStack() as stack:
+        spool = {k: stack.enter_context(tempfile.TemporaryFile(dir=ann_dir))
+                 for k in ("images", *categories)}
+        for i in ids:
+            path = out_dir / "scenes" / scene_dir_name(i) / SCENE_RECORDS
+            rec = json.loads(path.read_text(encoding="utf-8"))
+            for task in categories:
+                anns = coco.build(rec["images"], rec[task], [])["annotations"]
+                _append(spool[task], [{**a, "id": a["id"] + n[task]} for a in anns], n[task])
+                n[task] += len(anns)
+            ims = coco.build(rec["images"], [], [])["images"]
+            if ims and int(ims[0]["id"]) <= last_image:  # build sorts a split's images by id
+                raise ValueError(f"{path}: image id {ims[0]['id']} is not after the previous "
+                                 f"scene's ({last_image}); scene ids must ascend in a split")
+            _append(spool["images"], ims, n["images"])
+            n["images"] += len(ims)
+            last_image = int(ims[-1]["id"]) if ims else last_image
+            counts["redraws"].update(rec["redraws"])
+            counts["pick_stops"].update(rec["pick_stops"])
+            counts["attempts"] += rec["attempts"]
+        for task, cats in categories.items():
+            fill = {"images": spool["images"], "annotations": spool[task]}
+            atomic_write(ann_dir / f"{task}_{split}.json",
+                         functools.partial(_join, shell=coco.build([], [], cats), fill=fill))
+    return n
+
+
+def _append(f, items: list, before: int) -> None:
+    """Append ``items`` to the body of a JSON array (no brackets) in ``f`` that holds ``before``."""
+    if items:
+        body = compact_json(items)[1:-2]  # "[a,b]\n" -> "a,b"
+        f.write((("," if before else "") + body).encode("utf-8"))
+
+
+def _join(path: Path, shell: dict, fill: dict) -> None:
+    """Write ``compact_json(shell)``'s bytes to ``path``, each key of ``fill`` (an empty list in
+    ``shell``) holding the array body in ``fill[key]``, a file."""
+    with open(path, "wb") as out:
+        for k, key in enumerate(sorted(shell)):
+            out.write(("," if k else "{").encode() + json.dumps(key).encode() + b":")
+            if key not in fill:
+                out.write(compact_json(shell[key]).rstrip("\n").encode("utf-8"))
+                continue
+            if shell[key] != []:
+                raise ValueError(f"{key}: only an empty list can be filled from a file")
+            fill[key].seek(0)
+            out.write(b"[")
+            shutil.copyfileobj(fill[key], out)
+            out.write(b"]")
+        out.write(b"}\n")
 
 
 def sparse_categories(out_dir: Path, cfg: DatasetConfig, categories: list[dict], frames: int) -> list[str]:
@@ -145,10 +214,24 @@ def sparse_categories(out_dir: Path, cfg: DatasetConfig, categories: list[dict],
     return out
 
 
-def merge(out_dir: str | Path, shard_dirs: list[str | Path]) -> Path:
-    """Join shard folders of one config into ``out_dir`` and finalize it."""
+MERGE_MODES = ("copy", "link", "move")
+# link(2) errors that mean "not here", not "something is wrong": copy the file instead
+_NO_LINK = {errno.EXDEV, errno.EPERM, errno.EMLINK, errno.ENOTSUP, errno.EOPNOTSUPP}
+
+
+def merge(out_dir: str | Path, shard_dirs: list[str | Path], mode: str = "copy") -> Path:
+    """Join shard folders of one config into ``out_dir`` and finalize it.
+
+    Every shard scene is checked against its checksums first. ``mode``: ``copy`` each scene
+    folder; ``link``: hard-link its files (no second copy of the bytes; a file that cannot
+    be linked, e.g. on another filesystem, is copied, said once in the log); ``move``:
+    rename the folders out of the shards (copied where the filesystems differ). Scenes
+    already whole in ``out_dir`` count as there, so an interrupted merge runs again.
+    """
     from funcbin.config import from_dict
 
+    if mode not in MERGE_MODES:
+        raise ValueError(f"merge mode {mode!r}: one of {MERGE_MODES}")
     out_dir = Path(out_dir)
     cfgs = []
     for d in shard_dirs:
@@ -160,25 +243,22 @@ def merge(out_dir: str | Path, shard_dirs: list[str | Path]) -> Path:
         raise UserError(f"{shard_dirs[0]} and the other shards were made from different configs; "
                         "merge only shards of one config")
     cfg = from_dict(DatasetConfig, cfgs[0], source=str(Path(shard_dirs[0]) / RUN_CONFIG))
-    have: dict[int, Path] = {}
-    for d in shard_dirs:
-        for i, p in scene_folders(Path(d)).items():
-            why = damage(p)
-            if why is not None:
-                raise UserError(f"{p}: scene {i} is damaged: {why}; regenerate it with "
-                                f"`funcbin dataset --resume` on that shard, then merge again")
-            have.setdefault(i, p)
-    missing = sorted(set(range(cfg.scenes)) - set(have))
-    if missing:
-        raise UserError(f"merge: scenes {missing[:5]}{' ...' if len(missing) > 5 else ''} are in none of "
-                        f"the shards ({len(missing)} missing); finish those shards (--resume) first")
     if (out_dir / RUN_CONFIG).is_file():
         if json.loads((out_dir / RUN_CONFIG).read_text(encoding="utf-8")) != cfgs[0]:
             raise UserError(f"{out_dir}: holds a dataset of another config; choose a new OUT")
     elif out_dir.exists() and any(out_dir.iterdir()):
         raise UserError(f"{out_dir}: exists and is not a funcbin dataset folder; choose a new OUT")
+    have = _shard_scenes(shard_dirs)
+    for i, p in scene_folders(out_dir).items():
+        if i not in have and damage(p) is None:
+            have[i] = p
+    missing = sorted(set(range(cfg.scenes)) - set(have))
+    if missing:
+        raise UserError(f"merge: scenes {missing[:5]}{' ...' if len(missing) > 5 else ''} are in none of "
+                        f"the shards ({len(missing)} missing); finish those shards (--resume) first")
     (out_dir / "scenes").mkdir(parents=True, exist_ok=True)
     write_json(out_dir / RUN_CONFIG, cfgs[0])
+    place = _Placer(mode)
     for i in range(cfg.scenes):
         dst = out_dir / "scenes" / scene_dir_name(i)
         src = have[i]
@@ -186,7 +266,61 @@ def merge(out_dir: str | Path, shard_dirs: list[str | Path]) -> Path:
             continue
         if dst.exists():
             shutil.rmtree(dst)
-        tmp = out_dir / "scenes" / f".tmp-{scene_dir_name(i)}-{os.getpid()}"
-        shutil.copytree(src, tmp)
-        os.rename(tmp, dst)
+        place(src, dst)
     return finalize(out_dir, cfg)
+
+
+def _shard_scenes(shard_dirs: list[str | Path]) -> dict[int, Path]:
+    """Scene id -> its folder in the first shard that has it; a UserError for a damaged one."""
+    have: dict[int, Path] = {}
+    for d in shard_dirs:
+        for i, p in scene_folders(Path(d)).items():
+            why = damage(p)
+            if why is not None:
+                raise UserError(f"{p}: scene {i} is damaged: {why}; regenerate it with "
+                                f"`funcbin dataset --resume --verify` on that shard, then merge again")
+            have.setdefault(i, p)
+    return have
+
+
+class _Placer:
+    """Puts a scene folder at ``dst`` (absent) whole or not at all: a copy, links or the folder
+    itself (``mode``), built under a temporary name beside ``dst`` and renamed."""
+
+    def __init__(self, mode: str):
+        self.mode, self.fell_back = mode, False
+
+    def __call__(self, src: Path, dst: Path) -> None:
+        if self.mode == "move":
+            try:
+                os.replace(src, dst)
+                return
+            except OSError as e:
+                if e.errno != errno.EXDEV:
+                    raise
+                self._fall_back(src, dst, e)
+        tmp = dst.parent / f".tmp-{dst.name}-{os.getpid()}"
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        try:
+            shutil.copytree(src, tmp, copy_function=self._link if self.mode == "link" else shutil.copy2)
+            os.rename(tmp, dst)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+
+    def _link(self, src: str, dst: str) -> str:
+        try:
+            os.link(src, dst)
+            return dst
+        except OSError as e:
+            if e.errno not in _NO_LINK:
+                raise
+            self._fall_back(Path(src), Path(dst), e)
+            return shutil.copy2(src, dst)
+
+    def _fall_back(self, src: Path, dst: Path, e: OSError) -> None:
+        if not self.fell_back:
+            self.fell_back = True
+            log.warning("merge --%s: cannot %s %s to %s (%s): copying instead (this and any "
+                        "other such file)", self.mode, self.mode, src, dst, os.strerror(e.errno))

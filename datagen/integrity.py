@@ -2,8 +2,10 @@
 
 ``write_scene`` writes ``files.sha256`` last (``sha256sum`` format: ``<hex>  <name>``,
 one line a file, names sorted), so ``sha256sum -c files.sha256`` checks a scene by hand
-too. ``--resume``, ``merge``, ``audit`` and ``export`` call :func:`damage` and name what is
-wrong; every reader of a dataset calls :func:`check_scene` (through ``datagen.io``) once a
+too. ``merge``, ``audit``, ``export`` and ``--resume --verify`` call :func:`damage` and name
+what is wrong; a plain ``--resume`` trusts a finished scene by its record
+(:func:`unfinished`, nothing hashed), so a shard's start-up does not read the whole
+dataset; every reader of a dataset calls :func:`check_scene` (through ``datagen.io``) once a
 scene a process, so a file edited after generation is refused, not trained on.
 """
 
@@ -34,6 +36,22 @@ def damage(scene_dir: Path) -> str | None:
     ``files.sha256`` lists hashes right, scene.json parses and each frame's PNGs have the
     size of its camera (so a checksum file rewritten to match an edit is caught too)."""
     return _checksum_damage(Path(scene_dir)) or _content_damage(Path(scene_dir))
+
+
+# what every finished scene has (annotations.json: layout.SCENE_RECORDS, not imported: a cycle)
+FINISHED = (CHECKSUMS, "scene.json", "annotations.json")
+
+
+def unfinished(scene_dir: Path) -> str | None:
+    """None if ``scene_dir`` holds the files a finished scene always has (``write_scene``
+    writes them under a temporary name and renames the folder last), else which is missing.
+    Nothing is read or hashed: an edit after the scene was written is :func:`damage`'s."""
+    if not (Path(scene_dir) / CHECKSUMS).is_file():
+        return f"no {CHECKSUMS} (unfinished, or written before checksums)"
+    for name in FINISHED[1:]:
+        if not (Path(scene_dir) / name).is_file():
+            return f"{name} is missing"
+    return None
 
 
 def _checksum_damage(scene_dir: Path) -> str | None:
@@ -91,15 +109,17 @@ def _content_damage(scene_dir: Path) -> str | None:
     return None
 
 
-def _signature(scene_dir: Path) -> tuple:
-    """(name, size, mtime) of every file of a folder: changes whenever one is written."""
+def _signature(scene_dir: Path) -> bytes:
+    """A digest of (name, size, mtime) of every file of a folder: changes whenever one is
+    written (a digest, not the tuple: the cache below holds one per scene, 30x smaller)."""
     with os.scandir(scene_dir) as it:
         stats = [(e.name, e.stat()) for e in it if e.is_file()]
-    return tuple(sorted((name, s.st_size, s.st_mtime_ns) for name, s in stats))
+    key = repr(sorted((name, s.st_size, s.st_mtime_ns) for name, s in stats))
+    return hashlib.blake2b(key.encode(), digest_size=16).digest()
 
 
 @lru_cache(maxsize=8192)
-def _checked(scene_dir: str, signature: tuple) -> str | None:
+def _checked(scene_dir: str, signature: bytes) -> str | None:
     return damage(Path(scene_dir))
 
 
@@ -110,7 +130,7 @@ def cached_damage(scene_dir: Path) -> str | None:
 
 def damaged_error(scene_dir: Path, why: str) -> UserError:
     return UserError(f"{scene_dir}: scene damaged: {why}; regenerate it with "
-                     "`funcbin dataset --config C --out D --resume`")
+                     "`funcbin dataset --config C --out D --resume --verify`")
 
 
 def missing_error(root: Path, scene: int) -> UserError:

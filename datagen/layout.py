@@ -9,7 +9,7 @@ from pathlib import Path
 
 from funcbin.config import to_dict
 from funcbin.datagen.config import MAX_FRAMES_PER_SCENE, DatasetConfig
-from funcbin.datagen.integrity import damage
+from funcbin.datagen.integrity import damage, unfinished
 from funcbin.io import dumps_json
 
 log = logging.getLogger("funcbin.datagen.pipeline")
@@ -53,11 +53,13 @@ def scene_folders(out_dir: Path) -> dict[int, Path]:
     return {int(p.name): p for p in sorted(scenes.iterdir()) if p.is_dir() and p.name.isdigit()}
 
 
-def complete_scenes(out_dir: Path) -> set[int]:
-    """Ids of the scenes whose files all match their checksums; each damaged one is logged."""
+def complete_scenes(out_dir: Path, verify: bool = False) -> set[int]:
+    """Ids of the finished scenes: whose folder has its checksum file, scene.json and records
+    (nothing hashed: a folder is renamed into place whole), or with ``verify`` whose files
+    all match their checksums (every file read). Each scene left out is logged."""
     done = set()
     for i, p in scene_folders(out_dir).items():
-        why = damage(p)
+        why = damage(p) if verify else unfinished(p)
         if why is None:
             done.add(i)
         else:

@@ -1,5 +1,5 @@
 """Dataset integrity: shards merge into the straight run whatever the shard count, and a
-damaged scene file is found by --resume (which regenerates it), merge and audit."""
+damaged scene file is found by --resume --verify (which regenerates it), merge and audit."""
 
 import hashlib
 import json
@@ -81,9 +81,10 @@ def test_a_truncated_file_is_found_by_audit_resume_and_merge(cfg, straight, tmp_
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "scene 4 is damaged" in err[0] and "--resume" in err[0]
     assert not (tmp_path / "m" / "dataset.json").exists()
-    # resume: regenerates that scene, and the dataset is the straight run's again
+    # resume --verify: regenerates that scene, and the dataset is the straight run's again
     cfg_file = _cfg_file(tmp_path, cfg)
-    assert main(["dataset", "--config", str(cfg_file), "--out", str(ds), "--resume", "--no-progress"]) == 0
+    assert main(["dataset", "--config", str(cfg_file), "--out", str(ds), "--resume", "--verify",
+                 "--no-progress"]) == 0
     assert "1 scenes written" in capsys.readouterr().out
     assert tree_hash(ds) == tree_hash(straight)
 
