@@ -52,7 +52,10 @@ def connected(address: str):
     if ray.is_initialized():
         yield
         return
-    _probe(address)
+    if address:
+        _probe(address, f"--ray {address}")
+    elif os.environ.get("RAY_ADDRESS"):
+        _probe(os.environ["RAY_ADDRESS"], f"--ray (RAY_ADDRESS={os.environ['RAY_ADDRESS']})")
     kwargs = {"include_dashboard": False} if not address else {}
     if not address:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # a dataset run reports nothing
@@ -69,7 +72,7 @@ def connected(address: str):
         ray.shutdown()
 
 
-def _probe(address: str) -> None:
+def _probe(address: str, what: str) -> None:
     """Refuse a HOST:PORT (or ray://HOST:PORT) nothing listens on at once: Ray itself retries
     a dead address for minutes before it gives up."""
     m = re.fullmatch(r"(?:ray://)?\[?([^/\[\]]+?)\]?:(\d+)", address)
@@ -78,7 +81,7 @@ def _probe(address: str) -> None:
     try:
         socket.create_connection((m[1], int(m[2])), timeout=10).close()
     except OSError as e:
-        raise UserError(f"--ray {address}: nothing answers there ({e.strerror or e}); start the "
+        raise UserError(f"{what}: nothing answers there ({e.strerror or e}); start the "
                         "cluster with `ray start --head` or fix the address") from None
 
 
