@@ -136,9 +136,22 @@ def check_scenes_of(path: str | Path, file_names) -> None:
     from funcbin.datagen.integrity import check_scene
 
     root = Path(path).parent.parent
-    rel = {Path(str(f)).parent for f in file_names}
-    for d in sorted(r for r in rel if r.parent == Path("scenes")):
+    for d in sorted(r for r in _parents(file_names) if r.parent == Path("scenes")):
         check_scene(root / d)
+
+
+def _parents(file_names) -> set[Path]:
+    """``{Path(f).parent for f in file_names}``, one Path made a folder (a Path each of 50k
+    names takes seconds): names ``head/tail`` with one ``head`` share their parent."""
+    one: dict[str, str] = {}
+    out = set()
+    for f in map(str, file_names):
+        head, _, tail = f.rpartition("/")
+        if head and tail not in ("", "."):
+            one.setdefault(head, f)
+        else:  # "x.png", "/x.png", "a/b/", "a/b/.": pathlib's own answer
+            out.add(Path(f).parent)
+    return out | {Path(f).parent for f in one.values()}
 
 
 def read_split(dataset_dir: str | Path, task: str, split: str) -> dict:

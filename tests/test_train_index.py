@@ -208,3 +208,14 @@ def test_a_damaged_coco_file_is_one_user_error_naming_it(tmp_path, case):
         with pytest.raises(UserError) as old:
             read_coco(p)
         assert BAD[case][1].split(" (")[0] in str(old.value)
+
+
+def test_the_scene_folders_checked_are_those_of_the_file_names():
+    from pathlib import Path
+
+    from funcbin.datagen.io import _parents
+
+    names = ["scenes/000001/f00.depth.png", "scenes/000001/f01.depth.png", "scenes//000002/f.png", "x.png",
+             "/x.png", "a/b/", "a/b/.", "a/../c.png", "./scenes/000004/f.png", "scenes/000005/./f.png"]
+    assert _parents(names) == {Path(f).parent for f in names}
+    assert Path("scenes/000002") in _parents(names)
