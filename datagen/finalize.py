@@ -258,7 +258,7 @@ def merge(out_dir: str | Path, shard_dirs: list[str | Path], mode: str = "copy")
                         f"the shards ({len(missing)} missing); finish those shards (--resume) first")
     (out_dir / "scenes").mkdir(parents=True, exist_ok=True)
     write_json(out_dir / RUN_CONFIG, cfgs[0])
-    place = _Placer(mode)
+    place = _Placer(mode, out_dir)
     for i in range(cfg.scenes):
         dst = out_dir / "scenes" / scene_dir_name(i)
         src = have[i]
@@ -287,8 +287,8 @@ class _Placer:
     """Puts a scene folder at ``dst`` (absent) whole or not at all: a copy, links or the folder
     itself (``mode``), built under a temporary name beside ``dst`` and renamed."""
 
-    def __init__(self, mode: str):
-        self.mode, self.fell_back = mode, False
+    def __init__(self, mode: str, out_dir: Path):
+        self.mode, self.out_dir, self.fell_back = mode, out_dir, False
 
     def __call__(self, src: Path, dst: Path) -> None:
         if self.mode == "move":
@@ -298,7 +298,7 @@ class _Placer:
             except OSError as e:
                 if e.errno != errno.EXDEV:
                     raise
-                self._fall_back(src, dst, e)
+                self._fall_back(src, e)
         tmp = dst.parent / f".tmp-{dst.name}-{os.getpid()}"
         if tmp.exists():
             shutil.rmtree(tmp)
@@ -316,11 +316,12 @@ class _Placer:
         except OSError as e:
             if e.errno not in _NO_LINK:
                 raise
-            self._fall_back(Path(src), Path(dst), e)
+            self._fall_back(Path(src), e)
             return shutil.copy2(src, dst)
 
-    def _fall_back(self, src: Path, dst: Path, e: OSError) -> None:
+    def _fall_back(self, src: Path, e: OSError) -> None:
         if not self.fell_back:
             self.fell_back = True
-            log.warning("merge --%s: cannot %s %s to %s (%s): copying instead (this and any "
-                        "other such file)", self.mode, self.mode, src, dst, os.strerror(e.errno))
+            log.warning("merge --%s: cannot %s %s into %s (%s): copying it instead, and any other "
+                        "that cannot be", self.mode, self.mode, src, self.out_dir,
+                        os.strerror(e.errno))
