@@ -52,13 +52,15 @@ def make_dataset(root: Path, n_images: int, n_anns: int) -> Path:
             counts = _ALPHABET[rng.integers(0, len(_ALPHABET), (n_anns, 200))]
             for j in range(n_anns):
                 k += 1
-                rec = {"area": 1234, "bbox": [10.0, 20.0, 30.0, 40.0], "category_id": cats[j % len(cats)]["id"],
-                       "id": k, "image_id": i, "iscrowd": 0,
-                       "segmentation": {"counts": counts[j].tobytes().decode("ascii"), "size": [480, 640]}}
-                f.write(("," if k > 1 else "") + json.dumps(rec, sort_keys=True, separators=(",", ":")))
+                rle = {"counts": counts[j].tobytes().decode("ascii"), "size": [480, 640]}
+                rec = {"area": 1234, "bbox": [10.0, 20.0, 30.0, 40.0], "id": k, "image_id": i,
+                       "category_id": cats[j % len(cats)]["id"], "iscrowd": 0, "segmentation": rle}
+                text = json.dumps(rec, sort_keys=True, separators=(",", ":"))
+                f.write(("," if k > 1 else "") + text)
         f.write('],"categories":' + json.dumps(cats, separators=(",", ":")) + ',"images":[')
-        f.write(",".join(json.dumps({"file_name": f"images/{i:06d}.depth.png", "height": 480, "id": i,
-                                     "width": 640}, separators=(",", ":")) for i in range(1, n_images + 1)))
+        f.write(",".join(json.dumps({"file_name": f"images/{i:06d}.depth.png", "height": 480,
+                                     "id": i, "width": 640}, separators=(",", ":"))
+                         for i in range(1, n_images + 1)))
         f.write('],"info":{},"licenses":[]}\n')
     tmp.rename(ann)
     return ann
@@ -105,7 +107,8 @@ def main() -> None:
     args = ap.parse_args()
     if args.child:
         return child(args.child[0], Path(args.child[1]))
-    print(f"{'N':>7} {'MB':>7} {'way':>9} {'open s':>8} {'+peak MiB':>9} {'peak RSS':>9} {'read ms/img':>12}")
+    print(f"{'N':>7} {'MB':>7} {'way':>9} {'open s':>8} {'+peak MiB':>9} {'peak RSS':>9} "
+          f"{'read ms/img':>12}")
     for n in args.n:
         root = args.dir / f"n{n}x{args.anns}"
         ann = make_dataset(root, n, args.anns)
@@ -113,14 +116,15 @@ def main() -> None:
         side.unlink(missing_ok=True)
         got = {"old": run("old", root), "new cold": run("new", root), "new warm": run("new", root)}
         for way, r in got.items():
-            print(f"{n:>7} {ann.stat().st_size / 1e6:>7.0f} {way:>9} {r['open_s']:>8.2f} {r['peak_mib']:>9.0f} "
-                  f"{r['rss_mib']:>9.0f} {r['read_ms']:>12.3f}")
+            print(f"{n:>7} {ann.stat().st_size / 1e6:>7.0f} {way:>9} {r['open_s']:>8.2f} "
+                  f"{r['peak_mib']:>9.0f} {r['rss_mib']:>9.0f} {r['read_ms']:>12.3f}")
         old = got["old"]
         for way in ("new cold", "new warm"):
             r = got[way]
             print(f"{'':>7} {'':>7} {way:>9} old/new: open x{old['open_s'] / r['open_s']:.1f}, "
                   f"peak RSS x{old['rss_mib'] / r['rss_mib']:.1f}, memory added by the open "
-                  f"x{old['peak_mib'] / max(r['peak_mib'], 1):.0f}; sidecar {side.stat().st_size / 1e6:.0f} MB")
+                  f"x{old['peak_mib'] / max(r['peak_mib'], 1):.0f}; "
+                  f"sidecar {side.stat().st_size / 1e6:.0f} MB")
 
 
 if __name__ == "__main__":

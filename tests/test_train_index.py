@@ -50,8 +50,8 @@ def _old_coco(root, task, split, categories):
     if task != "joint":
         return _load_coco(read_coco(annotation_file(root, task, split)))
     ob = annotation_file(root, "objects", split)
-    merged = merge_joint(read_coco(annotation_file(root, "functions", split)), read_coco(ob), categories, ob)
-    return _load_coco(merged)
+    fn = read_coco(annotation_file(root, "functions", split))
+    return _load_coco(merge_joint(fn, read_coco(ob), categories, ob))
 
 
 def _same_samples(new: DepthCocoDataset, old: DepthCocoDataset) -> int:
@@ -76,7 +76,8 @@ def test_every_sample_of_the_tiny_dataset_equals_the_whole_file_path(tiny_datase
         assert split.image_ids == sorted(old.getImgIds())
         assert split.coco.imgs == old.imgs and split.coco.anns == old.anns
         assert split.coco.imgToAnns == old.imgToAnns and split.coco.cats == old.cats
-        for aug, repeat in ((None, 1), (AugConfig(crop=[64, 96], crop_on_parts=0.5, dropout=0.1), 2)):
+        crop = AugConfig(crop=[64, 96], crop_on_parts=0.5, dropout=0.1)
+        for aug, repeat in ((None, 1), (crop, 2)):
             kw = dict(channels="depth3", aug=aug, seed=5, repeat=repeat)
             new_ds, old_ds = DepthCocoDataset(split, **kw), OldDataset(split, old, **kw)
             new_ds.set_epoch(3)
@@ -85,7 +86,8 @@ def test_every_sample_of_the_tiny_dataset_equals_the_whole_file_path(tiny_datase
     # a second open reads the sidecar and gives the same
     again = open_split(root, task, "train")
     assert sidecar(again.ann_file).is_file()
-    assert _same_samples(DepthCocoDataset(again), DepthCocoDataset(open_split(tiny_dataset, task, "train"))) > 0
+    first = DepthCocoDataset(open_split(tiny_dataset, task, "train"))
+    assert _same_samples(DepthCocoDataset(again), first) > 0
 
 
 def test_the_sidecar_is_reused_for_its_file_only(syn, tmp_path, monkeypatch):
@@ -114,7 +116,8 @@ def test_the_sidecar_is_reused_for_its_file_only(syn, tmp_path, monkeypatch):
     assert json.loads(path.read_text())["images"] == open_index(path).dataset()["images"]
 
 
-def test_a_folder_that_cannot_be_written_gets_no_sidecar_and_still_trains(syn, tmp_path, monkeypatch):
+def test_a_folder_that_cannot_be_written_gets_no_sidecar_and_still_trains(syn, tmp_path,
+                                                                          monkeypatch):
     root = shutil.copytree(syn, tmp_path / "ds")
 
     def refuse(*a, **k):
@@ -124,7 +127,8 @@ def test_a_folder_that_cannot_be_written_gets_no_sidecar_and_still_trains(syn, t
     split = open_split(root, "functions", "train")
     img, t = DepthCocoDataset(split)[0]
     assert len(t["labels"]) > 0 and img.shape[0] == 3
-    assert not list((root / "annotations").glob("*.npz")) and not list((root / "annotations").glob(".*"))
+    ann = root / "annotations"
+    assert not list(ann.glob("*.npz")) and not list(ann.glob(".*"))
 
 
 def test_a_dataset_pickled_to_a_spawned_worker_reads_the_same(syn):
@@ -138,11 +142,14 @@ def _write(path, data, **kw) -> None:
     path.write_text(json.dumps(data, **kw), encoding="utf-8")
 
 
-def test_records_across_chunk_edges_whitespace_and_utf8_read_as_json_reads_them(tmp_path, monkeypatch):
+def test_records_across_chunk_edges_whitespace_and_utf8_read_as_json_reads_them(tmp_path,
+                                                                                 monkeypatch):
     monkeypatch.setattr(coco_index, "CHUNK", 97)  # every record crosses a chunk edge
-    images = [{"id": i, "file_name": f"scènes/ü{i}.png", "height": 4, "width": 4} for i in (3, 1, 2)]
-    anns = [{"id": 10 + j, "image_id": [1, 3, 1, 2][j % 4], "category_id": 1, "note": "},{ ] [ \\\" é",
-             "segmentation": {"counts": "0" * (j * 7), "size": [4, 4]}} for j in range(40)]
+    images = [{"id": i, "file_name": f"scènes/ü{i}.png", "height": 4, "width": 4}
+              for i in (3, 1, 2)]
+    anns = [{"id": 10 + j, "image_id": [1, 3, 1, 2][j % 4], "category_id": 1,
+             "note": "},{ ] [ \\\" é", "segmentation": {"counts": "0" * (j * 7), "size": [4, 4]}}
+            for j in range(40)]
     data = {"info": {"x": [1, {"y": 2}]}, "images": images, "annotations": anns,
             "categories": [{"id": 1, "name": "ä"}]}
     for kw in ({"indent": 2}, {"separators": (",", ":")}, {"ensure_ascii": False}):
@@ -166,8 +173,9 @@ BAD = {
     "annotation without segmentation": ("segmentation", "annotations[1] has no 'segmentation'"),
     "image without file_name": ("file_name", "images[0] has no 'file_name'"),
     "duplicate annotation id": ("dup", "annotations ids are not unique"),
-    "dangling image id": ("dangling", "annotation 2 has image_id 99, which is not among its images"),
-    "string id": ("string id", "ids must be integers"),
+    "dangling image id": ("dangling", "annotation 2 has image_id 99, which is not among its"),
+    "string id": ("string id", "ids must be 64-bit integers"),
+    "huge id": ("huge id", "has image_id 36893488147419103232; ids must be 64-bit integers"),
     "extra data": ("extra", "extra data after the top-level mapping"),
 }
 
@@ -185,6 +193,8 @@ def _bad(case: str, good: dict):
         data["annotations"][1]["image_id"] = 99
     elif what == "string id":
         data["images"][0]["id"] = "1"
+    elif what == "huge id":
+        data["annotations"][2]["image_id"] = 2**65
     elif not isinstance(what, str):
         return what
     return data
@@ -204,7 +214,8 @@ def test_a_damaged_coco_file_is_one_user_error_naming_it(tmp_path, case):
         open_index(p)
     assert str(e.value).startswith(f"{p}: ") and BAD[case][1] in str(e.value)
     assert not sidecar(p).exists()
-    if case not in ("string id", "a list", "extra data"):  # as read_coco says it, where it reads one
+    # as read_coco says it, where it reads one
+    if case not in ("string id", "huge id", "a list", "extra data"):
         with pytest.raises(UserError) as old:
             read_coco(p)
         assert BAD[case][1].split(" (")[0] in str(old.value)
@@ -215,7 +226,8 @@ def test_the_scene_folders_checked_are_those_of_the_file_names():
 
     from funcbin.datagen.io import _parents
 
-    names = ["scenes/000001/f00.depth.png", "scenes/000001/f01.depth.png", "scenes//000002/f.png", "x.png",
-             "/x.png", "a/b/", "a/b/.", "a/../c.png", "./scenes/000004/f.png", "scenes/000005/./f.png"]
+    names = ["scenes/000001/f00.depth.png", "scenes/000001/f01.depth.png", "scenes//000002/f.png",
+             "x.png", "/x.png", "a/b/", "a/b/.", "a/../c.png", "./scenes/000004/f.png",
+             "scenes/000005/./f.png"]
     assert _parents(names) == {Path(f).parent for f in names}
     assert Path("scenes/000002") in _parents(names)

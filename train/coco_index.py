@@ -48,7 +48,8 @@ class _Stream:
 
     def fail(self, why: str, at: int | None = None):
         at = self.base + self.pos if at is None else at
-        raise UserError(f"{self.path}: not readable COCO JSON ({why} at byte {at}); regenerate the dataset")
+        raise UserError(f"{self.path}: not readable COCO JSON ({why} at byte {at}); "
+                        "regenerate the dataset")
 
     def _more(self) -> None:
         data = self.f.read(CHUNK)
@@ -123,7 +124,10 @@ class _Stream:
             last = cuts[-1].start() + 1
             text = self.buf[self.pos:last]
             try:
-                recs = json.loads("[" + text + "]" if text.isascii() else b"[" + text.encode("latin-1") + b"]")
+                if text.isascii():
+                    recs = json.loads("[" + text + "]")
+                else:  # the bytes as they are, read as UTF-8
+                    recs = json.loads(b"[" + text.encode("latin-1") + b"]")
             except ValueError:
                 cuts = cuts[: len(cuts) // 2]
                 continue
@@ -151,10 +155,9 @@ class _Records:
         try:
             if not all(type(r) is dict and keys <= r.keys() for r in recs):
                 raise TypeError
-            cols = [[r[k] for r in recs] for k in int_keys]
-            if not all(type(v) is int for col in cols for v in col):
-                raise TypeError
-        except TypeError:
+            # int64, else TypeError or OverflowError
+            cols = [array("q", [r[k] for r in recs]) for k in int_keys]
+        except (TypeError, OverflowError):
             self._refuse(recs, path)
         self.id.extend(cols[0])
         if self.what == "annotations":
@@ -169,12 +172,13 @@ class _Records:
         for j, rec in enumerate(recs, start=len(self.id)):
             missing = [k for k in self.keys if not isinstance(rec, dict) or k not in rec]
             if missing:
-                raise UserError(f"{path}: {self.what}[{j}] has no {missing[0]!r}; a COCO {self.what[:-1]} "
-                                f"needs {', '.join(self.keys)} (regenerate the dataset)")
+                raise UserError(f"{path}: {self.what}[{j}] has no {missing[0]!r}; a COCO "
+                                f"{self.what[:-1]} needs {', '.join(self.keys)} "
+                                "(regenerate the dataset)")
             for k in ("id", "image_id") if self.what == "annotations" else ("id",):
-                if type(rec[k]) is not int:
-                    raise UserError(f"{path}: {self.what}[{j}] has {k} {rec[k]!r}; ids must be integers "
-                                    "(regenerate the dataset)")
+                if not isinstance(rec[k], int) or not -(2**63) <= rec[k] < 2**63:
+                    raise UserError(f"{path}: {self.what}[{j}] has {k} {rec[k]!r}; ids must be "
+                                    "64-bit integers (regenerate the dataset)")
         raise AssertionError("no record to refuse")
 
 
@@ -253,7 +257,8 @@ class CocoIndex:
 
     @classmethod
     def build(cls, path: Path, fd: int) -> CocoIndex:
-        """Stream and check the file ``path`` open as ``fd`` (UserError naming it and what is wrong)."""
+        """Stream and check the file ``path``, open as ``fd`` (a UserError names it and what is
+        wrong)."""
         from funcbin import coco
 
         with os.fdopen(os.dup(fd), "rb") as f:
@@ -270,8 +275,9 @@ class CocoIndex:
         bad = np.flatnonzero(ids[k] != ann_img) if len(ids) else np.arange(len(ann_img))
         if len(bad):
             j = int(bad[0])
-            raise UserError(f"{path}: annotation {int(ann_ids[j])} has image_id {int(ann_img[j])!r}, which "
-                            "is not among its images; regenerate the dataset")
+            raise UserError(f"{path}: annotation {int(ann_ids[j])} has image_id "
+                            f"{int(ann_img[j])!r}, which is not among its images; "
+                            "regenerate the dataset")
         by_image = np.argsort(k, kind="stable")  # file order within an image, as pycocotools' index
         arrays = {
             "ids": ids, "img_span": _spans(images)[order],
@@ -297,8 +303,8 @@ class CocoIndex:
         try:
             return json.loads(raw)
         except ValueError as e:
-            raise UserError(f"{self.path}: the record at byte {start} does not read ({e}); was the file "
-                            "replaced since training opened it? start again") from None
+            raise UserError(f"{self.path}: the record at byte {start} does not read ({e}); was "
+                            "the file changed in place since it was opened? start again") from None
 
     def _row(self, image_id: int) -> int:
         k = int(np.searchsorted(self.ids, image_id))
@@ -327,13 +333,15 @@ class CocoIndex:
     def dataset(self) -> dict:
         """The file's images (sorted by id), annotations and categories as ``json.load`` gives
         them: what ``pycocotools.coco.COCO`` needs for evaluation."""
-        return {"images": [self.image(i) for i in self.ids.tolist()], "annotations": self.file_annotations(),
+        return {"images": [self.image(i) for i in self.ids.tolist()],
+                "annotations": self.file_annotations(),
                 "categories": [dict(c) for c in self.categories]}
 
 
 def _spans(r: _Records) -> np.ndarray:
     """(n, 2) int64 first byte and length of each record."""
-    return np.stack([np.frombuffer(r.off, np.int64), np.frombuffer(r.len, np.int64)], 1).reshape(-1, 2)
+    off, length = np.frombuffer(r.off, np.int64), np.frombuffer(r.len, np.int64)
+    return np.stack([off, length], 1).reshape(-1, 2)
 
 
 # -- the sidecar: an index made once, reused while its COCO file stays the same
@@ -349,8 +357,10 @@ def sidecar(path: Path) -> Path:
 def _stamp(fd: int) -> dict:
     """What tells one file from another: size, modification time, a hash of its ends."""
     st = os.fstat(fd)
-    ends = os.pread(fd, _STAMP_BYTES, 0) + os.pread(fd, _STAMP_BYTES, max(0, st.st_size - _STAMP_BYTES))
-    return {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256_ends": hashlib.sha256(ends).hexdigest()}
+    ends = os.pread(fd, _STAMP_BYTES, 0)
+    ends += os.pread(fd, _STAMP_BYTES, max(0, st.st_size - _STAMP_BYTES))
+    return {"size": st.st_size, "mtime_ns": st.st_mtime_ns,
+            "sha256_ends": hashlib.sha256(ends).hexdigest()}
 
 
 def _load(side: Path, path: Path, fd: int, stamp: dict) -> CocoIndex | None:
@@ -368,8 +378,8 @@ def _load(side: Path, path: Path, fd: int, stamp: dict) -> CocoIndex | None:
         return None
     n, m = len(arrays["ids"]), len(arrays["ann_pos"])
     first = arrays["first"]
-    if (arrays["img_span"].shape != (n, 2) or arrays["ann_span"].shape != (m, 2) or first.shape != (n + 1,)
-            or first[0] != 0 or first[-1] != m):
+    if (arrays["img_span"].shape != (n, 2) or arrays["ann_span"].shape != (m, 2)
+            or first.shape != (n + 1,) or first[0] != 0 or first[-1] != m):
         log.info("%s: inconsistent; building the index again", side)
         return None
     return CocoIndex(path, fd, arrays, meta)
@@ -391,10 +401,12 @@ def open_index(path: str | Path) -> CocoIndex:
         if index is None:
             t0 = time.perf_counter()
             index = CocoIndex.build(path, fd)
-            log.info("%s: indexed %d images in %.1f s", path, len(index.ids), time.perf_counter() - t0)
+            log.info("%s: indexed %d images in %.1f s", path, len(index.ids),
+                     time.perf_counter() - t0)
             meta = json.dumps({"format": FORMAT, "source": stamp, **index.meta()}).encode("utf-8")
+            arrays = {"meta": np.frombuffer(meta, np.uint8), **index.arrays()}
             try:
-                atomic_write(side, lambda p: np.savez(p, meta=np.frombuffer(meta, np.uint8), **index.arrays()))
+                atomic_write(side, lambda p: np.savez(p, **arrays))
             except OSError as e:
                 log.info("%s: not written (%s); the next open indexes %s again", side, e, path.name)
     except BaseException:

@@ -89,23 +89,28 @@ class JointIndex:
     makes of them): an image's function annotations, then its whole-part ones with ids after
     the function ones (in the objects file's order) and category ids moved to ``categories``'s."""
 
-    def __init__(self, functions: CocoIndex, objects: CocoIndex, categories: list[dict], path: Path):
+    def __init__(self, functions: CocoIndex, objects: CocoIndex, categories: list[dict],
+                 path: Path):
         if not np.array_equal(functions.ids, objects.ids):
-            raise UserError(f"{path}: the functions and objects files list different images; regenerate the dataset")
+            raise UserError(f"{path}: the functions and objects files list different images; "
+                            "regenerate the dataset")
         by_name = {c["name"]: c["id"] for c in categories if c.get("kind") == "object"}
         self.move = {}
         for c in objects.categories:
             if c["name"] not in by_name:
-                raise UserError(f"{path}: object category {c['name']!r} is not among the joint categories")
+                raise UserError(f"{path}: object category {c['name']!r} is not among the joint "
+                                "categories")
             self.move[int(c["id"])] = by_name[c["name"]]
-        self.functions, self.objects, self.path, self.categories = functions, objects, path, categories
+        self.functions, self.objects, self.path = functions, objects, path
+        self.categories = categories
         self.ids, self.first = functions.ids, functions.max_annotation_id + 1
 
     def _moved(self, a: dict, pos: int) -> dict:
         cat = self.move.get(int(a["category_id"]))
         if cat is None:
-            raise UserError(f"{self.path}: annotation {a['id']} has category_id {a['category_id']}, not among "
-                            "the file's categories; regenerate the dataset")
+            raise UserError(f"{self.path}: annotation {a['id']} has category_id "
+                            f"{a['category_id']}, not among the file's categories; "
+                            "regenerate the dataset")
         return dict(a, id=self.first + pos, category_id=cat)
 
     def image(self, image_id: int) -> dict:
@@ -119,7 +124,8 @@ class JointIndex:
     def dataset(self) -> dict:
         fn = self.functions.dataset()
         objs = [self._moved(a, i) for i, a in enumerate(self.objects.file_annotations())]
-        return dict(fn, annotations=fn["annotations"] + objs, categories=[dict(c) for c in self.categories])
+        return dict(fn, annotations=fn["annotations"] + objs,
+                    categories=[dict(c) for c in self.categories])
 
 
 def _load_coco(data: dict):
@@ -194,7 +200,8 @@ def _open_joint(root: Path, meta: dict, ann_file: Path, split: str) -> Split:
     family = family_of(meta, sorted(fn.categories, key=lambda c: c["id"]), str(ann_file))
     obj_file = annotation_file(root, "objects", split)
     ob = _open_index(obj_file)
-    cats = taxonomy.joint_categories(family, [c["name"] for c in sorted(ob.categories, key=lambda c: c["id"])])
+    names = [c["name"] for c in sorted(ob.categories, key=lambda c: c["id"])]
+    cats = taxonomy.joint_categories(family, names)
     index = JointIndex(fn, ob, cats, obj_file)
     return _split(root, meta, ann_file, "joint", family, cats, index, split)
 
@@ -211,7 +218,8 @@ def _split(root: Path, meta: dict, ann_file: Path, task: str, family: str, cats:
         raise UserError(f"{root / 'dataset.json'}: encoding.p_min_m / p_max_m missing; regenerate the dataset") from None
     if not p_max > p_min > 0:
         raise UserError(f"{root / 'dataset.json'}: encoding needs 0 < p_min_m < p_max_m, got {p_min}, {p_max}")
-    return Split(root, ann_file, task, family, [dict(c) for c in cats], image_ids, p_min, p_max, index)
+    return Split(root, ann_file, task, family, [dict(c) for c in cats], image_ids, p_min, p_max,
+                 index)
 
 
 def ann_to_mask(ann: dict, height: int, width: int) -> np.ndarray:
@@ -343,7 +351,8 @@ class DepthCocoDataset:
         anns = [a for a in index.annotations(image_id) if not a.get("iscrowd", 0)]
         h, w = depth_m.shape
         if anns:
-            masks = np.stack([ann_to_mask(a, info["height"], info["width"]) for a in anns]).astype(np.uint8)
+            h_w = info["height"], info["width"]
+            masks = np.stack([ann_to_mask(a, *h_w) for a in anns]).astype(np.uint8)
             if masks.shape[1:] != (h, w):
                 raise UserError(f"{self.split.ann_file}: image {image_id} masks are {masks.shape[1:]}, depth is {(h, w)}")
         else:
