@@ -231,3 +231,14 @@ def test_the_scene_folders_checked_are_those_of_the_file_names():
              "scenes/000005/./f.png"]
     assert _parents(names) == {Path(f).parent for f in names}
     assert Path("scenes/000002") in _parents(names)
+
+
+def test_bytes_that_are_not_utf8_are_refused_at_open(tmp_path):
+    p = tmp_path / "c.json"
+    good = {"images": [{"id": 1, "file_name": "a.png"}], "categories": [{"id": 1, "name": "c"}],
+            "annotations": [{"id": 1, "image_id": 1, "category_id": 1, "segmentation": "NOTE"}]}
+    p.write_bytes(json.dumps(good).encode().replace(b"NOTE", b"\xff\xfe"))
+    with pytest.raises(UserError, match="not UTF-8"):
+        open_index(p)
+    with pytest.raises(UserError, match="not readable COCO JSON"):
+        read_coco(p)

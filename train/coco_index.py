@@ -39,7 +39,7 @@ class _Stream:
 
     The bytes are decoded as latin-1, one character a byte, so a position is a byte offset;
     UTF-8 puts no ASCII byte inside a multi-byte character, so the structure reads right, and
-    a value with non-ASCII bytes is decoded again as UTF-8 where it matters (``exact``).
+    a value with non-ASCII bytes is decoded again from its bytes as UTF-8.
     """
 
     def __init__(self, f, path: Path):
@@ -78,7 +78,7 @@ class _Stream:
         self.pos += 1
         return c
 
-    def value(self, exact: bool = True) -> tuple[object, int, int]:
+    def value(self) -> tuple[object, int, int]:
         """(value, first byte, end byte) of the JSON value at the cursor."""
         self.peek()
         while True:
@@ -90,12 +90,15 @@ class _Stream:
                 if self.eof or len(self.buf) - self.pos > MAX_RECORD:
                     self.fail(e.msg, self.base + e.pos)
             self._more()
-        if exact and not self.buf[self.pos:end].isascii():
-            obj = json.loads(self.buf[self.pos:end].encode("latin-1"))
+        if not self.buf[self.pos:end].isascii():
+            try:
+                obj = json.loads(self.buf[self.pos:end].encode("latin-1"))
+            except ValueError as e:
+                self.fail(f"not UTF-8 ({e})")
         start, self.pos = self.base + self.pos, end
         return obj, start, self.base + end
 
-    def items(self, exact: bool):
+    def items(self):
         """(value, first byte, end byte) of each element of the array at the cursor."""
         self.expect("[")
         if self.peek() == "]":
@@ -104,7 +107,7 @@ class _Stream:
         while True:
             batch = self._batch()
             if not batch:
-                rec, a, b = self.value(exact)
+                rec, a, b = self.value()
                 batch = [rec], [a], [b]
             yield batch
             if self.expect(",]") == "]":
@@ -202,7 +205,7 @@ def _scan(f, path: Path) -> tuple[_Records, _Records, list]:
             s.fail(f"key {key!r} given twice")
         if key in ("images", "annotations") and s.peek() == "[":
             recs = images if key == "images" else anns
-            for batch in s.items(exact=key == "images"):
+            for batch in s.items():
                 recs.add(*batch, path)
             lists[key] = recs
         else:
