@@ -65,11 +65,10 @@ def split_of(cfg: DatasetConfig) -> dict[str, list[int]]:
 def finalize(out_dir: str | Path, cfg: DatasetConfig) -> Path:
     """Assemble the COCO files per split and dataset.json from the scene folders.
 
-    Every scene is checked against its checksums first (``integrity.check_scene``: nothing
-    is written from a damaged one); each split's COCO files are then streamed scene by
-    scene, so memory does not grow with the number of frames.
+    Every scene is read and checked against its checksums first (``sparse_categories``
+    through ``io.load_scene``: nothing is written from a damaged one); each split's COCO
+    files are then streamed scene by scene, so memory does not grow with the frames.
     """
-    from funcbin.datagen.integrity import check_scene
     from funcbin.labels import taxonomy
 
     out_dir = Path(out_dir)
@@ -79,8 +78,7 @@ def finalize(out_dir: str | Path, cfg: DatasetConfig) -> Path:
     categories = taxonomy.categories(families[0])
     object_categories = taxonomy.object_categories(families)
     splits = split_of(cfg)
-    for i in range(cfg.scenes):
-        check_scene(out_dir / "scenes" / scene_dir_name(i))
+    sparse = sparse_categories(out_dir, cfg, categories)
     counts = {"scenes": cfg.scenes, "frames": 0, "images": {}, "function_annotations": {},
               "object_annotations": {}, "redraws": Counter(), "pick_stops": Counter(), "attempts": 0}
     for split, ids in splits.items():
@@ -112,7 +110,7 @@ def finalize(out_dir: str | Path, cfg: DatasetConfig) -> Path:
         "splits": splits, "counts": counts,
         "encoding": {"name": "depth_u8", "p_min_m": cfg.encoding.p_min_m, "p_max_m": cfg.encoding.p_max_m},
     }
-    for line in sparse_categories(out_dir, cfg, categories, counts["frames"]):
+    for line in sparse:
         log.warning("%s", line)
     return write_json(out_dir / "dataset.json", manifest)
 
@@ -186,14 +184,20 @@ def _join(path: Path, shell: dict, fill: dict) -> None:
         out.write(b"}\n")
 
 
-def sparse_categories(out_dir: Path, cfg: DatasetConfig, categories: list[dict], frames: int) -> list[str]:
+def sparse_categories(out_dir: Path, cfg: DatasetConfig, categories: list[dict],
+                      frames: int | None = None) -> list[str]:
     """One line per category of the family with fewer annotations than 2 % of the frames
-    (at least 1), with the reason when its regions were seen but under ``min_visible_px``."""
+    (``frames``, else those of the scenes' scene.json; at least 1), with the reason when its
+    regions were seen but under ``min_visible_px``. Every scene is checked
+    (``io.load_scene``): a damaged one is a UserError."""
     from funcbin.datagen.io import load_scene
 
     made, small, most = Counter(), Counter(), Counter()
+    seen = 0
     for i in range(cfg.scenes):
-        for fr in load_scene(out_dir, i)["frames"]:
+        scene_frames = load_scene(out_dir, i)["frames"]
+        seen += len(scene_frames)
+        for fr in scene_frames:
             for part in fr["parts"]:
                 for r in list(part.get("regions", [])) + list(part.get("holes", [])):
                     px, c = int(r["visible_px"]), int(r["category_id"])
@@ -202,6 +206,7 @@ def sparse_categories(out_dir: Path, cfg: DatasetConfig, categories: list[dict],
                     elif px > 0:
                         small[c] += 1
                         most[c] = max(most[c], px)
+    frames = seen if frames is None else frames
     out = []
     for c in categories:
         n = made[c["id"]]

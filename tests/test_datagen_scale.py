@@ -159,8 +159,9 @@ def test_merge_link_copies_where_it_cannot_link_saying_so_once(tiny_dataset, tmp
     monkeypatch.setattr(os, "link", other_fs)
     with caplog.at_level("WARNING"):
         assert main(["dataset", "merge", str(tmp_path / "m"), *map(str, shards), "--link"]) == 0
-    lines = [r.getMessage() for r in caplog.records if "copying instead" in r.getMessage()]
+    lines = [r.getMessage() for r in caplog.records if "copying it instead" in r.getMessage()]
     assert len(lines) == 1 and "Invalid cross-device link" in lines[0], lines
+    assert f"{shards[0]}/scenes/000000/" in lines[0] and f"into {tmp_path / 'm'} " in lines[0]
     assert tree_hash(tmp_path / "m") == tree_hash(tiny_dataset)
     assert (tmp_path / "m" / "scenes" / "000000" / "f00.depth.png").stat().st_nlink == 1
 
