@@ -250,7 +250,7 @@ def _run_scenes(cfg: DatasetConfig, source: str, out_dir: Path, todo: list[int],
         first = summary["rss_mb"].setdefault(res.pid, [res.rss_mb, res.rss_mb, res.rss_mb])
         first[1], first[2] = res.rss_mb, max(first[2], res.rss_mb)  # [first, last, max]
         el = time.perf_counter() - t0
-        bar.set_postfix_str(f"{summary['frames'] / max(el, 1e-9):.2f} frames/s")
+        bar.set_postfix_str(f"{summary['frames'] / max(el, 1e-9):.2f} frames/s", refresh=False)
         bar.update(1)
 
     try:

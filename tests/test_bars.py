@@ -36,3 +36,14 @@ def test_on_a_terminal_it_is_tqdms_bar():
     for _ in bars.progress_bar(range(3), desc="x", file=tty):
         pass
     assert "\r" in tty.getvalue()
+
+
+def test_a_postfix_set_each_step_as_the_loops_do_stays_within_the_interval():
+    # datagen's and train's loops set a rate each step; refresh=False leaves it to the interval
+    log = io.StringIO()
+    bar = bars.progress_bar(total=500, desc="dataset", file=log)
+    for i in range(500):
+        bar.set_postfix_str(f"{i} frames/s", refresh=False)
+        bar.update()
+    bar.close()
+    assert len(log.getvalue().splitlines()) <= 3 and "frames/s" in log.getvalue()

@@ -83,7 +83,7 @@ def train_one_epoch(model, optimizer, scheduler, loader, device, epoch: int, *, 
         for k, v in loss_dict.items():
             sums[k] = sums.get(k, 0.0) + float(v.detach())
         elapsed = time.perf_counter() - t0
-        bar.set_postfix(loss=f"{value:.3f}", img_s=f"{images / max(elapsed, 1e-9):.2f}")
+        bar.set_postfix(loss=f"{value:.3f}", img_s=f"{images / max(elapsed, 1e-9):.2f}", refresh=False)
         bar.update()
     bar.close()
     elapsed = time.perf_counter() - t0
