@@ -139,10 +139,12 @@ def write_split(out_dir: Path, split: str, ids: list[int], categories: dict[str,
             path = out_dir / "scenes" / scene_dir_name(i) / SCENE_RECORDS
             rec = json.loads(path.read_text(encoding="utf-8"))
             for task in categories:
-                anns = coco.build(rec["images"], rec[task], [])["annotations"]
-                _append(spool[task], [{**a, "id": a["id"] + n[task]} for a in anns], n[task])
-                n[task] += len(anns)
-            ims = coco.build(rec["images"], [], [])["images"]
+                built = coco.build(rec["images"], rec[task], [])
+                for a in built["annotations"]:  # build's own copies, numbered from 1
+                    a["id"] += n[task]
+                _append(spool[task], built["annotations"], n[task])
+                n[task] += len(built["annotations"])
+            ims = built["images"]
             if ims and int(ims[0]["id"]) <= last_image:  # build sorts a split's images by id
                 raise ValueError(f"{path}: image id {ims[0]['id']} is not after the previous "
                                  f"scene's ({last_image}); scene ids must ascend in a split")
