@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from treeutil import live_processes
 
 from funcbin.cli import main
 
@@ -258,20 +259,6 @@ def test_out_that_is_a_file_is_refused_before_any_trial(straight_trials, tmp_pat
     assert len(err) == 1 and "is a file, not a folder" in err[0]
 
 
-def _children(pid: int) -> list[int]:
-    from pathlib import Path
-
-    kids = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid and fields[0] != "Z":
-            kids.append(int(stat.parent.name))
-    return kids
-
-
 @pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="/proc and prctl")
 def test_a_killed_run_takes_its_pool_workers_with_it(straight_trials, tmp_path):
     import os
@@ -286,7 +273,7 @@ def test_a_killed_run_takes_its_pool_workers_with_it(straight_trials, tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 60
-        while len(kids := _children(proc.pid)) < 2 and time.time() < deadline:
+        while len(kids := live_processes(parent=proc.pid)) < 2 and time.time() < deadline:
             time.sleep(0.2)
         assert len(kids) >= 2, "the pool did not start"
         time.sleep(2.0)  # the workers are into their first piles

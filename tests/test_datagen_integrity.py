@@ -1,11 +1,11 @@
 """Dataset integrity: shards merge into the straight run whatever the shard count, and a
 damaged scene file is found by --resume --verify (which regenerates it), merge and audit."""
 
-import hashlib
 import json
 from pathlib import Path
 
 import pytest
+from treeutil import tree_hash
 
 from funcbin.cli import main
 from funcbin.datagen import pipeline
@@ -24,9 +24,6 @@ SHIPPED_SPLITS = {
 }
 
 
-def tree_hash(root: Path) -> dict[str, str]:
-    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 @pytest.fixture(scope="module")

@@ -1,12 +1,12 @@
 """datagen pipeline: determinism, shards + merge, resume after a crash, bad configs,
 empty bins, the on-disk contract (load_frame, COCO files)."""
 
-import hashlib
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from treeutil import tree_hash
 
 from funcbin.cli import main
 from funcbin.datagen import generator, pipeline
@@ -24,9 +24,6 @@ SMALL = {
 }
 
 
-def tree_hash(root: Path) -> dict[str, str]:
-    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_datagen_pipeline import tree_hash
+from treeutil import tree_hash
 
 from funcbin.cli import main
 

@@ -2,7 +2,6 @@
 at once), split-name typos, an empty dataset, and the built-in default being default.yaml."""
 
 import dataclasses
-import hashlib
 import os
 import signal
 import subprocess
@@ -12,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from treeutil import live_processes, tree_hash
 
 from funcbin.cli import main
 from funcbin.config import to_dict
@@ -33,9 +33,6 @@ SMALL = {
 }
 
 
-def tree_hash(root: Path) -> dict[str, str]:
-    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 @pytest.fixture(scope="module")
@@ -114,14 +111,14 @@ def test_a_killed_dataset_run_takes_its_pool_workers_with_it(cfg, tmp_path):
         while not _scenes(out) and proc.poll() is None and time.time() < deadline:
             time.sleep(0.05)
         assert _scenes(out) and proc.poll() is None, "no scene written while the run ran"
-        group = _group(proc.pid)
+        group = live_processes(group=proc.pid)
         assert len(group) >= 3, "the pool did not start"  # the run and its two workers
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
     at_kill = _scenes(out)
     time.sleep(1.0)
-    assert not _group(proc.pid), "pool workers outlived the killed run"
+    assert not live_processes(group=proc.pid), "pool workers outlived the killed run"
     time.sleep(1.0)
     assert _scenes(out) == at_kill, "scenes were written after the run was killed"
     assert len(at_kill) < 40
@@ -130,19 +127,6 @@ def test_a_killed_dataset_run_takes_its_pool_workers_with_it(cfg, tmp_path):
 def _scenes(out: Path) -> set[str]:
     d = out / "scenes"
     return {p.name for p in d.iterdir() if p.name.isdigit()} if d.is_dir() else set()
-
-
-def _group(pgid: int) -> list[int]:
-    """Live (not zombie) processes of process group ``pgid``."""
-    found = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[2]) == pgid and fields[0] != "Z":
-            found.append(int(stat.parent.name))
-    return found
 
 
 @pytest.mark.parametrize("splits, expect", [

@@ -2,7 +2,6 @@
 memory flat in the scenes), merge --link / --move (the copy's bytes, no second copy), and
 --resume trusting finished scenes by their record unless --verify."""
 
-import hashlib
 import importlib.util
 import json
 import os
@@ -13,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from treeutil import tree_hash
 
 from funcbin.cli import main
 from funcbin.datagen import coco
@@ -22,9 +22,6 @@ from funcbin.datagen.layout import RUN_CONFIG, compact_json
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def tree_hash(root: Path) -> dict[str, str]:
-    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 def _cfg(ds: Path, **over):

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from test_datagen_pipeline import tree_hash
+from treeutil import tree_hash
 
 from funcbin.cli import build_parser
 from funcbin.datagen.cli import _generate
