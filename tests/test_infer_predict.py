@@ -1,6 +1,7 @@
 """infer/: predict with the exported tiny model, evaluate, overlays, thresholds, depth files."""
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -170,14 +171,16 @@ def test_depth_files_that_would_give_silent_nonsense_are_refused(bundle, tiny_da
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and name in err[0] and why in err[0], err
     assert not (tmp_path / "o").exists()
-    # a dataset whose depth image was replaced by one of another size: evaluate says which
+    # a dataset whose depth image was replaced by one of another size: evaluate says which (its
+    # scene's checksums catch it when the split opens, before the size would)
     ds = tmp_path / "ds"
     shutil.copytree(tiny_dataset, ds)
     im = json.loads((ds / "annotations" / "functions_test.json").read_text())["images"][0]
     cv2.imwrite(str(ds / im["file_name"]), np.full((50, 60), 700, np.uint16))
     assert cli(["evaluate", "--model", str(bundle), "--dataset", str(ds), "--split", "test", "--limit", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]  # after the progress bar
-    assert err.startswith("funcbin evaluate: error: ") and "is 50x60 but its dataset says" in err, err
+    scene, name = Path(im["file_name"]).parent.as_posix(), Path(im["file_name"]).name
+    assert err.startswith("funcbin evaluate: error: ") and f"{scene}: scene damaged: {name}" in err, err
     # a COCO file without a key the readers need
     ann = ds / "annotations" / "functions_test.json"
     coco = json.loads(ann.read_text())
