@@ -402,8 +402,9 @@ def test_a_steel_bolt_held_by_its_head_stays_held_and_misses_only_by_turning_in_
 
 @pytest.mark.slow
 def test_a_steel_bolt_held_by_its_head_goes_tip_first_into_its_socket_in_some_of_its_placements(bolt):
-    # the rate over 24 placements: p about 1/3 measured; at least 3 has a chance under 1 %
-    # (binomial n 24, p 0.33) of failing by chance on another CPU
+    # the rate over 24 placements: 14 and 16 of 24 went in here (unperturbed, jitter seed 1),
+    # about 1 in 3 over the fast test's narrower placements; at least 3 has a chance under 1 %
+    # of failing by chance on another CPU even at p 1/3 (binomial n 24)
     part, peg, obj, cfg = bolt
     placements = [(yaw, dx) for yaw in (-4.0, -2.0, 0.0, 2.0, 4.0, 6.0)
                   for dx in (-0.01, -0.003, 0.003, 0.01)]
