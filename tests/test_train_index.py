@@ -15,7 +15,7 @@ import torch
 from funcbin.datagen.io import annotation_file, read_coco
 from funcbin.errors import UserError
 from funcbin.io import write_text
-from funcbin.train import coco_index
+from funcbin.train import coco_index, coco_stream
 from funcbin.train.coco_index import open_index, sidecar
 from funcbin.train.data import AugConfig, DepthCocoDataset, _load_coco, open_split
 
@@ -144,7 +144,7 @@ def _write(path, data, **kw) -> None:
 
 def test_records_across_chunk_edges_whitespace_and_utf8_read_as_json_reads_them(tmp_path,
                                                                                  monkeypatch):
-    monkeypatch.setattr(coco_index, "CHUNK", 97)  # every record crosses a chunk edge
+    monkeypatch.setattr(coco_stream, "CHUNK", 97)  # every record crosses a chunk edge
     images = [{"id": i, "file_name": f"scènes/ü{i}.png", "height": 4, "width": 4}
               for i in (3, 1, 2)]
     anns = [{"id": 10 + j, "image_id": [1, 3, 1, 2][j % 4], "category_id": 1,
