@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
+from treeutil import tree_hash
 
 from funcbin.cli import main
 
@@ -22,11 +23,6 @@ cache_dir: {cache}
 pile: {{parts_min: 3, parts_max: 3}}
 camera: {{width: 160, height: 120, fx_px: 145.0, height_m: 0.75}}
 """
-
-
-def _contents(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 def _trials(cfg: Path, out: Path, *extra: str) -> int:
@@ -66,19 +62,19 @@ def test_a_rerun_without_resume_is_refused_untouched_and_resume_continues(cfg, t
     capsys.readouterr()
     jobs = out / "progress" / "jobs.jsonl"
     assert len(jobs.read_text().splitlines()) == 2  # the signature and the finished pile
-    before = _contents(out)
+    before = tree_hash(out)
 
     monkeypatch.setattr(run, "run_job", lambda *a: pytest.fail("a trial ran"))
     assert _trials(cfg, out) == 2
     err = _one_line(capsys)
     assert str(out) in err and "1 finished pile" in err
     assert "--resume to continue, or another --out" in err
-    assert _contents(out) == before
+    assert tree_hash(out) == before
     # another config into the same folder: refused too, and --resume would not help
     assert _trials(cfg, out, "--seed", "4") == 2
     err = _one_line(capsys)
     assert str(out) in err and "another config" in err and "--resume" not in err
-    assert _contents(out) == before
+    assert tree_hash(out) == before
 
     calls.clear()
     monkeypatch.setattr(run, "run_job", lambda c, s, j: calls.append(j.trial) or real(c, s, j))
@@ -88,10 +84,10 @@ def test_a_rerun_without_resume_is_refused_untouched_and_resume_continues(cfg, t
     assert len(jobs.read_text().splitlines()) == 3
     assert (out / "trials.csv").read_text().count("rod_A") == 2
     # the whole run finished: a rerun without --resume still may not overwrite it
-    done = _contents(out)
+    done = tree_hash(out)
     assert _trials(cfg, out) == 2
     assert "2 finished piles" in _one_line(capsys)
-    assert _contents(out) == done
+    assert tree_hash(out) == done
 
 
 def test_a_folder_of_another_command_is_refused_before_any_trial(cfg, tmp_path, capsys,
@@ -102,11 +98,11 @@ def test_a_folder_of_another_command_is_refused_before_any_trial(cfg, tmp_path, 
     out = tmp_path / "dataset"
     out.mkdir()
     (out / "config.json").write_text('{"a dataset": true}\n')  # what trials would write over
-    before = _contents(out)
+    before = tree_hash(out)
     assert _trials(cfg, out) == 2
     err = _one_line(capsys)
     assert str(out) in err and "no trials run" in err and "another --out" in err
-    assert _contents(out) == before
+    assert tree_hash(out) == before
 
 
 def _progress(out: Path, lines: list[str], resume: bool = False):
