@@ -20,6 +20,7 @@ than ``max_excess`` of the part's volume, else ``coacd``.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -39,8 +40,10 @@ METHODS = ("auto", "regions", "coacd")
 HULL_LIBRARIES = ("coacd", "trimesh", "numpy", "scipy")
 
 
+@functools.cache
 def library_versions() -> dict[str, str]:
-    """``{package: installed version}`` of HULL_LIBRARIES (read from metadata, not imported)."""
+    """``{package: installed version}`` of HULL_LIBRARIES (read from metadata, not imported;
+    once a process: ~5 ms)."""
     from importlib import metadata
 
     out = {}
